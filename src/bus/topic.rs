@@ -1,0 +1,141 @@
+//! Topics and the key expressions built from them: the only place keys are spelled.
+//!
+//! | what | key expression |
+//! |---|---|
+//! | a message about one vehicle | `touchdown/<site>/<topic>/<vehicle>` |
+//! | end of stream of one producer | `touchdown/<site>/<topic>` (the topic's root) |
+//! | a subscription to a topic | `touchdown/<site>/<topic>/**` (matches the root too) |
+//! | a component's liveliness token | `touchdown/<site>/health/<component>` |
+//!
+//! `<topic>` is `position`, `window` or `prediction/<model>`. Keeping end-of-stream on the
+//! topic's root means one subscription, and so one ordered queue, carries both the data and
+//! the end of it.
+
+use std::fmt;
+use std::str::FromStr;
+
+use crate::msg::{MsgError, validate_id};
+
+/// Key prefix of everything touchdown publishes.
+pub const PREFIX: &str = "touchdown";
+
+/// What a topic carries.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Topic {
+    Position,
+    Window,
+    Prediction { model: String },
+}
+
+impl Topic {
+    /// The message kind, which is also the Parquet table it is sunk to.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Topic::Position => "position",
+            Topic::Window => "window",
+            Topic::Prediction { .. } => "prediction",
+        }
+    }
+
+    /// Key of one vehicle's messages.
+    pub fn key(&self, site: &str, vehicle: &str) -> String {
+        format!("{PREFIX}/{site}/{self}/{vehicle}")
+    }
+
+    /// Root key, where end-of-stream is published.
+    pub fn root(&self, site: &str) -> String {
+        format!("{PREFIX}/{site}/{self}")
+    }
+
+    /// Subscription key expression covering every vehicle and the root.
+    pub fn subscription(&self, site: &str) -> String {
+        format!("{PREFIX}/{site}/{self}/**")
+    }
+
+    /// Vehicle id from a data key of this topic, `None` for the root (end of stream).
+    pub fn vehicle_of<'k>(&self, site: &str, key: &'k str) -> Option<&'k str> {
+        let root = self.root(site);
+        key.strip_prefix(root.as_str())?.strip_prefix('/')
+    }
+}
+
+/// Liveliness token key of a component.
+pub fn health_key(site: &str, component: &str) -> String {
+    format!("{PREFIX}/{site}/health/{component}")
+}
+
+/// Key expression matching every component's liveliness token on a site.
+pub fn health_all(site: &str) -> String {
+    format!("{PREFIX}/{site}/health/*")
+}
+
+impl fmt::Display for Topic {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Topic::Prediction { model } => write!(f, "prediction/{model}"),
+            other => f.write_str(other.kind()),
+        }
+    }
+}
+
+impl FromStr for Topic {
+    type Err = MsgError;
+
+    fn from_str(s: &str) -> Result<Self, MsgError> {
+        let bad = |why: &str| MsgError::InvalidId {
+            what: "topic",
+            id: s.to_string(),
+            why: why.to_string(),
+        };
+        match s.split_once('/') {
+            None if s == "position" => Ok(Topic::Position),
+            None if s == "window" => Ok(Topic::Window),
+            Some(("prediction", model)) => {
+                validate_id("model", model)?;
+                Ok(Topic::Prediction {
+                    model: model.to_string(),
+                })
+            }
+            _ => Err(bad("expected position, window or prediction/<model>")),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_follow_the_documented_scheme() {
+        let t: Topic = "prediction/cv".parse().unwrap();
+        assert_eq!(t.key("pad1", "uas7"), "touchdown/pad1/prediction/cv/uas7");
+        assert_eq!(t.root("pad1"), "touchdown/pad1/prediction/cv");
+        assert_eq!(t.subscription("pad1"), "touchdown/pad1/prediction/cv/**");
+        assert_eq!(
+            t.vehicle_of("pad1", "touchdown/pad1/prediction/cv/uas7"),
+            Some("uas7")
+        );
+        assert_eq!(t.vehicle_of("pad1", "touchdown/pad1/prediction/cv"), None);
+        assert_eq!(Topic::Position.key("s", "v"), "touchdown/s/position/v");
+        assert_eq!(health_key("s", "win"), "touchdown/s/health/win");
+    }
+
+    #[test]
+    fn topic_names_are_checked() {
+        for bad in [
+            "",
+            "positions",
+            "prediction",
+            "prediction/",
+            "prediction/a/b",
+            "window/x",
+        ] {
+            assert!(bad.parse::<Topic>().is_err(), "{bad:?} accepted");
+        }
+        assert_eq!("window".parse::<Topic>().unwrap(), Topic::Window);
+        assert_eq!(
+            "prediction/cv".parse::<Topic>().unwrap().to_string(),
+            "prediction/cv"
+        );
+    }
+}

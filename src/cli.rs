@@ -1,0 +1,150 @@
+//! Command-line interface: argument definitions (dispatch is in `main.rs`).
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+use touchdown::pipeline::Override;
+use touchdown::report::render::Format;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "touchdown",
+    version,
+    about = "Landing-trajectory prediction for UAS, streaming over zenoh"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Options that change a pipeline file as it is loaded.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PipelineArgs {
+    /// Override one value: ID.KEY=VALUE (a component), bus.KEY=VALUE or site=VALUE. Repeatable.
+    #[arg(long = "set", value_name = "K=V")]
+    pub set: Vec<Override>,
+    /// Listen on this zenoh endpoint instead of the file's bus.listen (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Do not listen at all (overrides bus.listen).
+    #[arg(long, conflicts_with = "listen")]
+    pub no_listen: bool,
+    /// Connect to this zenoh endpoint (repeatable), added to the file's bus.connect.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run every component of a pipeline in this process.
+    Run {
+        pipeline: PathBuf,
+        #[command(flatten)]
+        args: PipelineArgs,
+        /// Also write the components' counters as JSON to this file.
+        #[arg(long, value_name = "FILE")]
+        summary_json: Option<PathBuf>,
+    },
+    /// Run one component of a pipeline, connected to the others over zenoh.
+    Stage {
+        /// Component id in the pipeline file.
+        id: String,
+        #[arg(long)]
+        pipeline: PathBuf,
+        #[command(flatten)]
+        args: PipelineArgs,
+        #[arg(long, value_name = "FILE")]
+        summary_json: Option<PathBuf>,
+    },
+    /// Check a pipeline file and list every problem with its location.
+    Check {
+        pipeline: PathBuf,
+        #[command(flatten)]
+        args: PipelineArgs,
+    },
+    /// Per-model, per-point displacement error from a Parquet sink's directory.
+    Report {
+        dir: PathBuf,
+        #[arg(long, value_enum, default_value = "markdown")]
+        format: Format,
+        /// Draw error against horizon and example tracks into this PNG.
+        #[arg(long, value_name = "FILE.png")]
+        plot: Option<PathBuf>,
+        /// Example tracks in the plot.
+        #[arg(long, default_value_t = 6)]
+        examples: usize,
+    },
+    /// Per-point displacement error of models on the paper's window files (traj_id,step,x,y,z).
+    Eval {
+        /// Window files, e.g. ../shared/data/vertical/val.csv. Repeatable.
+        #[arg(long = "data", required = true)]
+        data: Vec<PathBuf>,
+        /// Models to evaluate.
+        #[arg(long = "model", value_enum, default_values_t = vec![EvalModel::Cv])]
+        models: Vec<EvalModel>,
+        /// Steps the constant-velocity velocity is averaged over.
+        #[arg(long, default_value_t = 1)]
+        cv_history: usize,
+        #[arg(long, value_enum, default_value = "markdown")]
+        format: Format,
+    },
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+    /// Flight-log utilities.
+    Flights {
+        #[command(subcommand)]
+        what: FlightsCommand,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EvalModel {
+    Cv,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Positions per second of a whole in-process pipeline run (sources to Parquet).
+    Pipeline {
+        pipeline: PathBuf,
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Where the sinks write (one subdirectory per run).
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
+        #[command(flatten)]
+        args: PipelineArgs,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum FlightsCommand {
+    /// Copy some flights of a flight log (CSV or Parquet) into a zstd Parquet flight log.
+    Extract {
+        /// Flight logs to take them from. Repeatable.
+        #[arg(long = "input", required = true)]
+        inputs: Vec<PathBuf>,
+        /// Flight ids, comma-separated.
+        #[arg(long, value_delimiter = ',', required = true)]
+        flights: Vec<String>,
+        #[arg(long)]
+        output: PathBuf,
+    },
+    /// List the flights of a log with their row counts and time spans.
+    List { input: PathBuf },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn cli_is_consistent() {
+        Cli::command().debug_assert();
+    }
+}

@@ -1,0 +1,279 @@
+//! The `touchdown` binary: parses arguments, sets up logging, dispatches.
+
+mod cli;
+
+use std::path::Path;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use tracing_subscriber::EnvFilter;
+
+use cli::{BenchCommand, Cli, Command, EvalModel, FlightsCommand, PipelineArgs};
+use touchdown::pipeline::{Override, Pipeline};
+use touchdown::runtime::ComponentReport;
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            EnvFilter::try_from_env("TOUCHDOWN_LOG")
+                .unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match dispatch(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn overrides(args: &PipelineArgs) -> Vec<Override> {
+    let mut ov = args.set.clone();
+    let list =
+        |v: &[String]| toml::Value::Array(v.iter().cloned().map(toml::Value::String).collect());
+    if args.no_listen {
+        ov.push(Override {
+            target: Some("bus".into()),
+            key: "listen".into(),
+            value: list(&[]),
+        });
+    } else if !args.listen.is_empty() {
+        ov.push(Override {
+            target: Some("bus".into()),
+            key: "listen".into(),
+            value: list(&args.listen),
+        });
+    }
+    ov
+}
+
+fn load(path: &Path, args: &PipelineArgs) -> Result<Pipeline> {
+    let mut p = Pipeline::load(path, &overrides(args))?;
+    p.bus.connect.extend(args.connect.iter().cloned());
+    Ok(p)
+}
+
+fn summarize(reports: &[ComponentReport], json: Option<&Path>) -> Result<()> {
+    eprintln!(
+        "{:<14} {:<10} {:>10} {:>10} {:>8}  dropped",
+        "component", "type", "received", "sent", "seconds"
+    );
+    for r in reports {
+        eprintln!(
+            "{:<14} {:<10} {:>10} {:>10} {:>8.2}  {:?}",
+            r.id, r.type_name, r.counters.received, r.counters.sent, r.seconds, r.counters.dropped
+        );
+    }
+    if let Some(path) = json {
+        std::fs::write(path, serde_json::to_string_pretty(reports)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn dispatch(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Run {
+            pipeline,
+            args,
+            summary_json,
+        } => {
+            let p = load(&pipeline, &args)?;
+            let reports = touchdown::runtime::run(&p, None)?;
+            summarize(&reports, summary_json.as_deref())
+        }
+        Command::Stage {
+            id,
+            pipeline,
+            args,
+            summary_json,
+        } => {
+            let p = load(&pipeline, &args)?;
+            let reports = touchdown::runtime::run(&p, Some(&id))?;
+            summarize(&reports, summary_json.as_deref())
+        }
+        Command::Check { pipeline, args } => {
+            let p = load(&pipeline, &args)?;
+            println!(
+                "{}: ok, site {:?}, {} components",
+                pipeline.display(),
+                p.site,
+                p.components.len()
+            );
+            for e in &p.components {
+                let ins: Vec<String> = e.inputs.iter().map(|t| t.to_string()).collect();
+                let out = e.output.as_ref().map(|t| t.to_string()).unwrap_or_default();
+                println!(
+                    "  {:<12} {:<9} {:<10} [{}] -> {}",
+                    e.id,
+                    format!("{:?}", e.role).to_lowercase(),
+                    e.type_name,
+                    ins.join(", "),
+                    out
+                );
+            }
+            Ok(())
+        }
+        Command::Report {
+            dir,
+            format,
+            plot,
+            examples,
+        } => {
+            let r = touchdown::report::compute(&dir, examples)?;
+            print!("{}", touchdown::report::render::render(&r, format));
+            if let Some(png) = plot {
+                touchdown::report::plot::plot(&r, &png)
+                    .map_err(anyhow::Error::msg)
+                    .context("drawing the plot")?;
+                eprintln!("plot written to {}", png.display());
+            }
+            Ok(())
+        }
+        Command::Eval {
+            data,
+            models,
+            cv_history,
+            format,
+        } => {
+            if !(1..10).contains(&cv_history) {
+                bail!("--cv-history must be in 1..=9");
+            }
+            let predictors: Vec<Box<dyn touchdown::eval::Predictor>> = models
+                .iter()
+                .map(|m| match m {
+                    EvalModel::Cv => Box::new(touchdown::eval::Cv {
+                        history: cv_history,
+                    }) as Box<dyn touchdown::eval::Predictor>,
+                })
+                .collect();
+            for path in &data {
+                let (n, evals) = touchdown::eval::evaluate_file(path, &predictors)?;
+                match format {
+                    touchdown::report::render::Format::Json => {
+                        println!(
+                            "{}",
+                            serde_json::to_string_pretty(
+                                &serde_json::json!({"data": path, "trajectories": n, "models": evals})
+                            )?
+                        )
+                    }
+                    touchdown::report::render::Format::Csv => {
+                        println!("data,model,metric,mean,std,n");
+                        for e in &evals {
+                            for (k, v) in e.per_point.iter().enumerate() {
+                                println!(
+                                    "{},{},{},{},{},{}",
+                                    path.display(),
+                                    e.model,
+                                    k + 1,
+                                    v.mean,
+                                    v.std,
+                                    v.n
+                                );
+                            }
+                            println!(
+                                "{},{},ade,{},{},{}",
+                                path.display(),
+                                e.model,
+                                e.ade.mean,
+                                e.ade.std,
+                                e.ade.n
+                            );
+                        }
+                    }
+                    touchdown::report::render::Format::Markdown => {
+                        println!("{}", touchdown::eval::markdown(path, n, &evals))
+                    }
+                }
+            }
+            Ok(())
+        }
+        Command::Bench {
+            what:
+                BenchCommand::Pipeline {
+                    pipeline,
+                    repeat,
+                    out,
+                    args,
+                },
+        } => {
+            if repeat == 0 {
+                bail!("--repeat must be >= 1");
+            }
+            let runs =
+                touchdown::bench::bench_pipeline(&pipeline, &overrides(&args), &out, repeat)?;
+            println!("| run | positions | seconds | positions/s |\n|---|---|---|---|");
+            for (i, r) in runs.iter().enumerate() {
+                println!(
+                    "| {} | {} | {:.3} | {:.0} |",
+                    i + 1,
+                    r.positions,
+                    r.seconds,
+                    r.positions_per_sec
+                );
+            }
+            let rates: Vec<f64> = runs.iter().map(|r| r.positions_per_sec).collect();
+            println!(
+                "\nmedian: {:.0} positions/s over {} runs",
+                touchdown::bench::median(&rates),
+                runs.len()
+            );
+            Ok(())
+        }
+        Command::Flights {
+            what:
+                FlightsCommand::Extract {
+                    inputs,
+                    flights,
+                    output,
+                },
+        } => {
+            let mut all = Vec::new();
+            for input in &inputs {
+                all.extend(touchdown::data::read_flights(input, &[])?.flights);
+            }
+            let mut picked = Vec::new();
+            for id in &flights {
+                match all.iter().find(|f| &f.id == id) {
+                    Some(f) => picked.push(f.clone()),
+                    None => bail!("no flight {id:?} in {inputs:?}"),
+                }
+            }
+            touchdown::data::write_flights_parquet(&output, &picked)?;
+            let rows: usize = picked.iter().map(|f| f.samples.len()).sum();
+            println!(
+                "wrote {} flights, {rows} rows to {}",
+                picked.len(),
+                output.display()
+            );
+            Ok(())
+        }
+        Command::Flights {
+            what: FlightsCommand::List { input },
+        } => {
+            let f = touchdown::data::read_flights(&input, &[])?;
+            println!("flight_id,rows,t_first,t_last");
+            for fl in &f.flights {
+                let (a, b) = (
+                    fl.samples.first().map(|s| s.0),
+                    fl.samples.last().map(|s| s.0),
+                );
+                println!(
+                    "{},{},{:.3},{:.3}",
+                    fl.id,
+                    fl.samples.len(),
+                    a.unwrap_or(f64::NAN),
+                    b.unwrap_or(f64::NAN)
+                );
+            }
+            if !f.dropped.is_empty() {
+                eprintln!("dropped rows: {:?}", f.dropped);
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,227 @@
+//! Message types carried between stages, defined once.
+//!
+//! On the bus every message is UTF-8 JSON, one object per zenoh sample, described by a
+//! versioned JSON Schema under `schemas/wire/` (for example `prediction.v1.schema.json`).
+//! The zenoh encoding of each sample is `application/json;<schema id>`, so a subscriber in any
+//! language learns which schema decodes it. Times are integer nanoseconds: `t_ns` is the
+//! vehicle's own clock, `*_ns` stamps named after an event are the host's wall clock (Unix epoch).
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Number of observed points in a window, and of predicted points in a prediction.
+pub const HORIZON: usize = 10;
+
+/// A 3-D point, `[x, y, z]`, in the frame named by the message.
+pub type Point = [f64; 3];
+
+/// Errors from naming and decoding messages.
+#[derive(Debug, Error, PartialEq)]
+pub enum MsgError {
+    /// An id (vehicle, site, model, component) that cannot be used as one zenoh key chunk.
+    #[error("invalid {what} id {id:?}: {why}")]
+    InvalidId {
+        what: &'static str,
+        id: String,
+        why: String,
+    },
+    /// A payload that is not valid JSON of the expected type.
+    #[error("malformed {schema} payload: {why}")]
+    Malformed { schema: &'static str, why: String },
+}
+
+/// Checks that `id` is usable as a single key chunk: non-empty, at most 64 bytes of ASCII
+/// letters, digits, `-`, `_` or `.`, so it can never contain zenoh's `/`, `*`, `$`, `?`, `#`, `@`.
+pub fn validate_id(what: &'static str, id: &str) -> Result<(), MsgError> {
+    let bad = |why: String| MsgError::InvalidId {
+        what,
+        id: id.to_string(),
+        why,
+    };
+    if id.is_empty() {
+        return Err(bad("empty".into()));
+    }
+    if id.len() > 64 {
+        return Err(bad(format!("{} bytes, at most 64", id.len())));
+    }
+    if let Some(c) = id
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')))
+    {
+        return Err(bad(format!(
+            "character {c:?} not allowed (use A-Z a-z 0-9 - _ .)"
+        )));
+    }
+    if id.starts_with('.') {
+        return Err(bad("must not start with '.'".into()));
+    }
+    Ok(())
+}
+
+/// A message type with a wire schema.
+pub trait Message: Serialize + for<'de> Deserialize<'de> {
+    /// Schema id, also the file stem under `schemas/wire/`, e.g. `touchdown.position.v1`.
+    const SCHEMA: &'static str;
+
+    /// Encodes as the wire JSON.
+    fn encode(&self) -> Vec<u8> {
+        // Serialising these plain structs cannot fail (no maps with non-string keys).
+        serde_json::to_vec(self).unwrap_or_default()
+    }
+
+    /// Decodes wire JSON, naming the schema in the error.
+    fn decode(bytes: &[u8]) -> Result<Self, MsgError> {
+        serde_json::from_slice(bytes).map_err(|e| MsgError::Malformed {
+            schema: Self::SCHEMA,
+            why: e.to_string(),
+        })
+    }
+}
+
+/// One position fix of one vehicle, as a source delivered it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Position {
+    pub site: String,
+    pub vehicle: String,
+    /// Id of the source component that produced it.
+    pub source: String,
+    /// Coordinate frame, e.g. `site-enu` (x east, y north, z up, metres, origin at the pad).
+    pub frame: String,
+    /// Vehicle (or log) time, ns.
+    pub t_ns: i64,
+    /// Host wall-clock time when the source received it, ns since the Unix epoch.
+    pub recv_ns: i64,
+    /// Per (source, vehicle) sequence number, from 0.
+    pub seq: u64,
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+impl Message for Position {
+    const SCHEMA: &'static str = "touchdown.position.v1";
+}
+
+impl Position {
+    pub fn point(&self) -> Point {
+        [self.x, self.y, self.z]
+    }
+}
+
+/// The last [`HORIZON`] points of a vehicle's track, resampled at a fixed step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Window {
+    pub site: String,
+    pub vehicle: String,
+    pub frame: String,
+    /// Resampling step, seconds.
+    pub dt: f64,
+    /// Largest gap between samples the resampler bridged, seconds (a longer one reset the track).
+    pub max_gap: f64,
+    /// Oldest first; `points[9]` is at `t_last_ns`, `points[i]` at `t_last_ns - (9 - i) * dt`.
+    pub points: [Point; HORIZON],
+    /// Vehicle time of the last point, ns (a multiple of dt).
+    pub t_last_ns: i64,
+    /// Per-vehicle window number, from 0, as emitted by the window stage.
+    pub seq: u64,
+    /// Host wall-clock time when the window was emitted, ns.
+    pub created_ns: i64,
+}
+
+impl Message for Window {
+    const SCHEMA: &'static str = "touchdown.window.v1";
+}
+
+/// A model's prediction of the next [`HORIZON`] points after a window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Prediction {
+    pub site: String,
+    pub vehicle: String,
+    pub frame: String,
+    /// Model name (the key chunk after `prediction/`), e.g. `cv`.
+    pub model: String,
+    pub model_version: String,
+    /// `seq` of the window it answers.
+    pub window_seq: u64,
+    /// `t_last_ns` of that window; `points[k]` is at `t_last_ns + (k + 1) * dt`.
+    pub t_last_ns: i64,
+    pub dt: f64,
+    /// Point prediction (mean), nearest first.
+    pub points: [Point; HORIZON],
+    /// Optional samples of the predictive distribution, each [`HORIZON`] points.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples: Option<Vec<[Point; HORIZON]>>,
+    /// Optional per-point 3x3 covariance, row-major.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cov: Option<Vec<[f64; 9]>>,
+    /// Wall-clock time the window was emitted, ns (copied from the window).
+    pub window_created_ns: i64,
+    /// Wall-clock time the prediction was made, ns.
+    pub predicted_ns: i64,
+}
+
+impl Message for Prediction {
+    const SCHEMA: &'static str = "touchdown.prediction.v1";
+}
+
+/// End of stream from one producer on one topic, published on the topic's root key.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EndOfStream {
+    /// Component id of the producer that has finished.
+    pub producer: String,
+}
+
+impl Message for EndOfStream {
+    const SCHEMA: &'static str = "touchdown.eos.v1";
+}
+
+/// Host wall-clock time, ns since the Unix epoch.
+pub fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_reject_key_expression_characters() {
+        for bad in ["", "a/b", "a*", "$x", "a b", "a?b", "a#b", "@x", ".hidden"] {
+            assert!(validate_id("vehicle", bad).is_err(), "{bad:?} accepted");
+        }
+        for good in ["automatic_2", "uas-7", "T.1"] {
+            validate_id("vehicle", good).unwrap();
+        }
+        let e = validate_id("vehicle", "a/b").unwrap_err().to_string();
+        assert!(e.contains("'/'") && e.contains("a/b"), "{e}");
+    }
+
+    #[test]
+    fn position_round_trips_and_rejects_unknown_fields() {
+        let p = Position {
+            site: "s".into(),
+            vehicle: "v".into(),
+            source: "src".into(),
+            frame: "site-enu".into(),
+            t_ns: 1,
+            recv_ns: 2,
+            seq: 3,
+            x: 0.1,
+            y: -1e-300,
+            z: 12345.678901234567,
+        };
+        let back = Position::decode(&p.encode()).unwrap();
+        assert_eq!(back, p);
+        let err = Position::decode(br#"{"site":"s"}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("touchdown.position.v1"), "{err}");
+    }
+}

@@ -1,0 +1,578 @@
+//! Pipeline files: which components run, with what config, connected by which topics.
+//!
+//! ```toml
+//! site = "demo"                 # first key chunk after touchdown/
+//! [bus]                         # optional, see bus::BusConfig
+//! listen = ["tcp/127.0.0.1:7447"]
+//! [[sources]]
+//! id = "replay"                 # unique; names the process in `touchdown stage replay`
+//! type = "replay"               # src/sources/replay.rs
+//! output = "position"
+//! path = "../data/demo/flights.parquet"   # relative paths are relative to this file
+//! [[stages]]
+//! id = "window"
+//! type = "window"               # src/stages/window.rs
+//! input = "position"
+//! output = "window"
+//! [[sinks]]
+//! id = "parquet"
+//! type = "parquet"              # src/sinks/parquet.rs
+//! inputs = ["position", "window"]
+//! ```
+//! Loading checks everything it can before any component starts and reports every problem with
+//! its location (`file:line:col`).
+
+use std::collections::{BTreeSet, HashMap};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use thiserror::Error;
+use toml::Spanned;
+
+use crate::bus::{BusConfig, Topic};
+use crate::component::{BuildError, Component};
+use crate::msg::validate_id;
+use crate::sinks::SinkConfig;
+use crate::sources::SourceConfig;
+use crate::stages::StageConfig;
+
+/// Where a component is: a source reads nothing, a stage transforms one input, a sink writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Source,
+    Stage,
+    Sink,
+}
+
+impl Role {
+    fn section(self) -> &'static str {
+        match self {
+            Role::Source => "sources",
+            Role::Stage => "stages",
+            Role::Sink => "sinks",
+        }
+    }
+}
+
+/// A component's typed config.
+#[derive(Debug, Clone)]
+pub enum ComponentConfig {
+    Source(SourceConfig),
+    Stage(StageConfig),
+    Sink(SinkConfig),
+}
+
+/// One component of a pipeline.
+#[derive(Debug, Clone)]
+pub struct Entry {
+    pub id: String,
+    pub role: Role,
+    pub type_name: String,
+    pub inputs: Vec<Topic>,
+    pub output: Option<Topic>,
+    pub config: ComponentConfig,
+    pub location: Location,
+}
+
+/// `file:line:col` of something in a pipeline file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Location {
+    pub file: PathBuf,
+    pub line: usize,
+    pub col: usize,
+}
+
+impl fmt::Display for Location {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}:{}", self.file.display(), self.line, self.col)
+    }
+}
+
+/// One thing wrong with a pipeline file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Problem {
+    pub location: Location,
+    pub message: String,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.location, self.message)
+    }
+}
+
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    #[error("cannot read pipeline {path}: {why}")]
+    Read { path: PathBuf, why: String },
+    #[error("{path}: {why}")]
+    Syntax { path: PathBuf, why: String },
+    #[error("{}", list(.0))]
+    Invalid(Vec<Problem>),
+    #[error("bad --set {0:?}: expected ID.KEY=VALUE, bus.KEY=VALUE or site=VALUE")]
+    BadOverride(String),
+}
+
+fn list(problems: &[Problem]) -> String {
+    let lines: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+    format!(
+        "{} problem(s) in pipeline:\n{}",
+        problems.len(),
+        lines.join("\n")
+    )
+}
+
+/// Context given to `problems()` of each config: where relative paths start.
+pub struct CheckCx<'a> {
+    pub base_dir: &'a Path,
+}
+
+impl CheckCx<'_> {
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        resolve(self.base_dir, p)
+    }
+}
+
+fn resolve(base: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    }
+}
+
+/// Context given to `build()`.
+pub struct BuildCx<'a> {
+    pub pipeline: &'a Pipeline,
+    pub entry: &'a Entry,
+}
+
+impl BuildCx<'_> {
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        resolve(&self.pipeline.base_dir, p)
+    }
+    pub fn site(&self) -> &str {
+        &self.pipeline.site
+    }
+    pub fn id(&self) -> &str {
+        &self.entry.id
+    }
+}
+
+/// A checked pipeline.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    pub path: PathBuf,
+    pub base_dir: PathBuf,
+    pub site: String,
+    pub bus: BusConfig,
+    pub components: Vec<Entry>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPipeline {
+    site: Spanned<String>,
+    #[serde(default)]
+    bus: Option<Spanned<toml::Table>>,
+    #[serde(default)]
+    sources: Vec<Spanned<toml::Table>>,
+    #[serde(default)]
+    stages: Vec<Spanned<toml::Table>>,
+    #[serde(default)]
+    sinks: Vec<Spanned<toml::Table>>,
+}
+
+/// A `--set` override: `ID.KEY=VALUE`, `bus.KEY=VALUE` or `site=VALUE`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Override {
+    pub target: Option<String>,
+    pub key: String,
+    pub value: toml::Value,
+}
+
+impl std::str::FromStr for Override {
+    type Err = PipelineError;
+    fn from_str(s: &str) -> Result<Self, PipelineError> {
+        let bad = || PipelineError::BadOverride(s.to_string());
+        let (lhs, rhs) = s.split_once('=').ok_or_else(bad)?;
+        let (target, key) = match lhs.split_once('.') {
+            Some((t, k)) if !t.is_empty() && !k.is_empty() => (Some(t.to_string()), k.to_string()),
+            None if lhs == "site" => (None, lhs.to_string()),
+            _ => return Err(bad()),
+        };
+        // A TOML value if it parses as one (numbers, booleans, arrays, quoted strings), else a string.
+        let value = toml::from_str::<toml::Table>(&format!("v = {rhs}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(rhs.to_string()));
+        Ok(Override { target, key, value })
+    }
+}
+
+impl Pipeline {
+    /// Reads, overrides and checks a pipeline file.
+    pub fn load(path: &Path, overrides: &[Override]) -> Result<Self, PipelineError> {
+        let text = std::fs::read_to_string(path).map_err(|e| PipelineError::Read {
+            path: path.to_path_buf(),
+            why: e.to_string(),
+        })?;
+        Self::parse(&text, path, overrides)
+    }
+
+    /// Parses and checks pipeline text; `path` names it in messages and anchors relative paths.
+    pub fn parse(text: &str, path: &Path, overrides: &[Override]) -> Result<Self, PipelineError> {
+        let mut raw: RawPipeline = toml::from_str(text).map_err(|e| PipelineError::Syntax {
+            path: path.to_path_buf(),
+            why: e.to_string(),
+        })?;
+        let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let base_dir = if base_dir.as_os_str().is_empty() {
+            PathBuf::from(".")
+        } else {
+            base_dir
+        };
+        let at = |span: std::ops::Range<usize>| location(path, text, span.start);
+        let mut problems = Vec::new();
+
+        apply_overrides(&mut raw, overrides, &mut problems, &at(0..0))?;
+
+        let site = raw.site.get_ref().clone();
+        if let Err(e) = validate_id("site", &site) {
+            problems.push(Problem {
+                location: at(raw.site.span()),
+                message: e.to_string(),
+            });
+        }
+        let bus = match raw.bus.take() {
+            None => BusConfig::default(),
+            Some(t) => {
+                let loc = at(t.span());
+                match toml::Value::Table(t.into_inner()).try_into::<BusConfig>() {
+                    Ok(b) => {
+                        for m in b.problems() {
+                            problems.push(Problem {
+                                location: loc.clone(),
+                                message: format!("[bus]: {m}"),
+                            });
+                        }
+                        b
+                    }
+                    Err(e) => {
+                        problems.push(Problem {
+                            location: loc,
+                            message: format!("[bus]: {}", e.message()),
+                        });
+                        BusConfig::default()
+                    }
+                }
+            }
+        };
+
+        let cx = CheckCx {
+            base_dir: &base_dir,
+        };
+        let mut components = Vec::new();
+        for (role, tables) in [
+            (Role::Source, std::mem::take(&mut raw.sources)),
+            (Role::Stage, std::mem::take(&mut raw.stages)),
+            (Role::Sink, std::mem::take(&mut raw.sinks)),
+        ] {
+            for (i, t) in tables.into_iter().enumerate() {
+                let loc = at(t.span());
+                match parse_entry(role, i, t.into_inner(), loc.clone(), &cx) {
+                    Ok((entry, mut msgs)) => {
+                        problems.extend(msgs.drain(..).map(|m| Problem {
+                            location: loc.clone(),
+                            message: format!("{} {:?}: {m}", role.section(), entry.id),
+                        }));
+                        components.push(entry);
+                    }
+                    Err(msgs) => problems.extend(msgs.into_iter().map(|m| Problem {
+                        location: loc.clone(),
+                        message: format!("{}[{i}]: {m}", role.section()),
+                    })),
+                }
+            }
+        }
+        problems.extend(check_wiring(&components));
+        if !problems.is_empty() {
+            return Err(PipelineError::Invalid(problems));
+        }
+        Ok(Pipeline {
+            path: path.to_path_buf(),
+            base_dir,
+            site,
+            bus,
+            components,
+        })
+    }
+
+    pub fn entry(&self, id: &str) -> Option<&Entry> {
+        self.components.iter().find(|e| e.id == id)
+    }
+
+    /// Ids of the components producing `topic`.
+    pub fn producers(&self, topic: &Topic) -> BTreeSet<String> {
+        self.components
+            .iter()
+            .filter(|e| e.output.as_ref() == Some(topic))
+            .map(|e| e.id.clone())
+            .collect()
+    }
+
+    /// Ids of the components consuming `topic`.
+    pub fn consumers(&self, topic: &Topic) -> BTreeSet<String> {
+        self.components
+            .iter()
+            .filter(|e| e.inputs.contains(topic))
+            .map(|e| e.id.clone())
+            .collect()
+    }
+
+    /// Builds one component.
+    pub fn build(&self, entry: &Entry) -> Result<Box<dyn Component>, BuildError> {
+        let cx = BuildCx {
+            pipeline: self,
+            entry,
+        };
+        match &entry.config {
+            ComponentConfig::Source(c) => c.build(&cx),
+            ComponentConfig::Stage(c) => c.build(&cx),
+            ComponentConfig::Sink(c) => c.build(&cx),
+        }
+    }
+}
+
+fn apply_overrides(
+    raw: &mut RawPipeline,
+    overrides: &[Override],
+    problems: &mut Vec<Problem>,
+    top: &Location,
+) -> Result<(), PipelineError> {
+    for o in overrides {
+        match o.target.as_deref() {
+            None => match o.value.as_str() {
+                Some(s) => raw.site = Spanned::new(0..0, s.to_string()),
+                None => return Err(PipelineError::BadOverride(format!("site={}", o.value))),
+            },
+            Some("bus") => {
+                let bus = raw
+                    .bus
+                    .get_or_insert_with(|| Spanned::new(0..0, toml::Table::new()));
+                bus.get_mut().insert(o.key.clone(), o.value.clone());
+            }
+            Some(id) => {
+                let hit = raw
+                    .sources
+                    .iter_mut()
+                    .chain(raw.stages.iter_mut())
+                    .chain(raw.sinks.iter_mut())
+                    .find(|t| t.get_ref().get("id").and_then(|v| v.as_str()) == Some(id));
+                match hit {
+                    Some(t) => {
+                        t.get_mut().insert(o.key.clone(), o.value.clone());
+                    }
+                    None => problems.push(Problem {
+                        location: top.clone(),
+                        message: format!("--set {id}.{}: no component with id {id:?}", o.key),
+                    }),
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn take_str(t: &mut toml::Table, key: &str, errs: &mut Vec<String>) -> Option<String> {
+    match t.remove(key) {
+        None => None,
+        Some(toml::Value::String(s)) => Some(s),
+        Some(v) => {
+            errs.push(format!("`{key}` must be a string, found {}", v.type_str()));
+            None
+        }
+    }
+}
+
+fn parse_topic(s: &str, key: &str, errs: &mut Vec<String>) -> Option<Topic> {
+    s.parse::<Topic>()
+        .map_err(|e| errs.push(format!("`{key}`: {e}")))
+        .ok()
+}
+
+/// Parses one `[[sources]]`/`[[stages]]`/`[[sinks]]` table. `Err` when it cannot even be
+/// typed; `Ok` with messages for problems found after typing.
+fn parse_entry(
+    role: Role,
+    index: usize,
+    mut t: toml::Table,
+    location: Location,
+    cx: &CheckCx,
+) -> Result<(Entry, Vec<String>), Vec<String>> {
+    let mut errs = Vec::new();
+    let id = take_str(&mut t, "id", &mut errs);
+    let type_name = take_str(&mut t, "type", &mut errs);
+    if id.is_none() {
+        errs.push("missing `id`".into());
+    }
+    if type_name.is_none() {
+        errs.push("missing `type`".into());
+    }
+    let mut inputs = Vec::new();
+    let mut output = None;
+    match role {
+        Role::Source => {}
+        Role::Stage => match take_str(&mut t, "input", &mut errs) {
+            Some(s) => inputs.extend(parse_topic(&s, "input", &mut errs)),
+            None => errs.push("missing `input`".into()),
+        },
+        Role::Sink => match t.remove("inputs") {
+            Some(toml::Value::Array(a)) if !a.is_empty() => {
+                for v in a {
+                    match v.as_str() {
+                        Some(s) => inputs.extend(parse_topic(s, "inputs", &mut errs)),
+                        None => errs.push("`inputs` must be a list of topic names".into()),
+                    }
+                }
+            }
+            _ => errs.push("missing `inputs` (a non-empty list of topics)".into()),
+        },
+    }
+    match role {
+        Role::Sink => {
+            if t.remove("output").is_some() {
+                errs.push("a sink has no `output`".into());
+            }
+        }
+        _ => match take_str(&mut t, "output", &mut errs) {
+            Some(s) => output = parse_topic(&s, "output", &mut errs),
+            None => errs.push("missing `output`".into()),
+        },
+    }
+    if role == Role::Source && t.remove("input").is_some() {
+        errs.push("a source has no `input`".into());
+    }
+    let (Some(id), Some(type_name)) = (id, type_name) else {
+        return Err(errs);
+    };
+    if let Err(e) = validate_id("component", &id) {
+        errs.push(e.to_string());
+    }
+    let typed = match role {
+        Role::Source => SourceConfig::parse(&type_name, t).map(ComponentConfig::Source),
+        Role::Stage => StageConfig::parse(&type_name, t).map(ComponentConfig::Stage),
+        Role::Sink => SinkConfig::parse(&type_name, t).map(ComponentConfig::Sink),
+    };
+    let config = match typed {
+        Ok(c) => c,
+        Err(e) => {
+            errs.push(format!("{:?} (type {type_name:?}): {e}", id));
+            return Err(errs);
+        }
+    };
+    let _ = index;
+    let mut msgs = errs;
+    msgs.extend(match &config {
+        ComponentConfig::Source(c) => c.problems(cx),
+        ComponentConfig::Stage(c) => c.problems(cx),
+        ComponentConfig::Sink(c) => c.problems(cx),
+    });
+    let entry = Entry {
+        id,
+        role,
+        type_name,
+        inputs,
+        output,
+        config,
+        location,
+    };
+    for t in &entry.inputs {
+        if !accepts(&entry, t) {
+            msgs.push(format!(
+                "type {:?} cannot take {t} as input",
+                entry.type_name
+            ));
+        }
+    }
+    if let Some(t) = &entry.output {
+        if !emits(&entry, t) {
+            msgs.push(format!("type {:?} cannot produce {t}", entry.type_name));
+        }
+    }
+    Ok((entry, msgs))
+}
+
+fn accepts(e: &Entry, t: &Topic) -> bool {
+    match &e.config {
+        ComponentConfig::Source(_) => false,
+        ComponentConfig::Stage(c) => c.accepts(t),
+        ComponentConfig::Sink(_) => true,
+    }
+}
+
+fn emits(e: &Entry, t: &Topic) -> bool {
+    match &e.config {
+        ComponentConfig::Source(_) => *t == Topic::Position,
+        ComponentConfig::Stage(c) => c.emits(t),
+        ComponentConfig::Sink(_) => false,
+    }
+}
+
+fn check_wiring(components: &[Entry]) -> Vec<Problem> {
+    let mut out = Vec::new();
+    let mut seen: HashMap<&str, &Location> = HashMap::new();
+    for e in components {
+        if let Some(first) = seen.insert(&e.id, &e.location) {
+            out.push(Problem {
+                location: e.location.clone(),
+                message: format!("duplicate id {:?} (first at line {})", e.id, first.line),
+            });
+        }
+    }
+    for e in components {
+        for t in &e.inputs {
+            if !components.iter().any(|p| p.output.as_ref() == Some(t)) {
+                let have: BTreeSet<String> = components
+                    .iter()
+                    .filter_map(|p| p.output.as_ref().map(|o| o.to_string()))
+                    .collect();
+                out.push(Problem {
+                    location: e.location.clone(),
+                    message: format!(
+                        "{:?}: input {t} has no producer (produced here: {have:?})",
+                        e.id
+                    ),
+                });
+            }
+        }
+    }
+    if components.is_empty() {
+        out.push(Problem {
+            location: Location {
+                file: PathBuf::new(),
+                line: 1,
+                col: 1,
+            },
+            message: "no components".into(),
+        });
+    }
+    out
+}
+
+fn location(path: &Path, text: &str, offset: usize) -> Location {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before
+        .rsplit('\n')
+        .next()
+        .map(|l| l.chars().count())
+        .unwrap_or(0)
+        + 1;
+    Location {
+        file: path.to_path_buf(),
+        line,
+        col,
+    }
+}

@@ -1,0 +1,227 @@
+//! `touchdown report DIR`: per-model, per-point displacement error from the Parquet tables.
+//!
+//! Every prediction is joined with the positions that actually followed: the vehicle's
+//! positions, in the order the sink received them, are resampled at the prediction's dt with
+//! the window stage's own resampler (same `max_gap`, taken from the prediction's window), and
+//! point k is compared with the grid point at `t_last + k·dt`. A prediction whose 10 future grid
+//! points do not all exist (the flight ended, a gap restarted the track) is counted as
+//! `incomplete`, not used; one whose window is not in the window table is counted `orphan`.
+
+pub mod plot;
+pub mod render;
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use thiserror::Error;
+
+use crate::msg::{HORIZON, Point, Position, Prediction, Window};
+use crate::resample::{Resampler, secs_to_ns};
+use crate::stats::{MeanStd, dist};
+use crate::tables::Row;
+
+#[derive(Debug, Error)]
+pub enum ReportError {
+    #[error("{path}: {why}")]
+    File { path: PathBuf, why: String },
+    #[error("no {table} table under {dir} (expected {dir}/{table}/date=*/*.parquet)")]
+    NoTable { dir: PathBuf, table: &'static str },
+}
+
+/// Every complete `*.parquet` file of `table` under `dir`, in name order (hidden `.tmp` skipped).
+pub fn table_files(dir: &Path, table: &str) -> Vec<PathBuf> {
+    fn walk(d: &Path, out: &mut Vec<PathBuf>) {
+        let Ok(rd) = std::fs::read_dir(d) else { return };
+        for e in rd.flatten() {
+            let p = e.path();
+            let hidden = p
+                .file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with('.'));
+            if hidden {
+                continue;
+            }
+            if p.is_dir() {
+                walk(&p, out);
+            } else if p.extension().is_some_and(|x| x == "parquet") {
+                out.push(p);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(&dir.join(table), &mut out);
+    out.sort();
+    out
+}
+
+/// Reads all rows of a table.
+pub fn read_table<R: Row>(dir: &Path) -> Result<Vec<R>, ReportError> {
+    let files = table_files(dir, R::TABLE);
+    if files.is_empty() {
+        return Err(ReportError::NoTable {
+            dir: dir.to_path_buf(),
+            table: R::TABLE,
+        });
+    }
+    let mut rows = Vec::new();
+    for path in files {
+        let err = |e: &dyn std::fmt::Display| ReportError::File {
+            path: path.clone(),
+            why: e.to_string(),
+        };
+        let f = File::open(&path).map_err(|e| err(&e))?;
+        let reader = ParquetRecordBatchReaderBuilder::try_new(f)
+            .and_then(|b| b.build())
+            .map_err(|e| err(&e))?;
+        for batch in reader {
+            let batch = batch.map_err(|e| err(&e))?;
+            rows.extend(R::from_batch(&batch).map_err(|e| err(&e))?);
+        }
+    }
+    Ok(rows)
+}
+
+/// Errors of one model's predictions.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ModelErrors {
+    pub model: String,
+    pub predictions: usize,
+    pub evaluated: usize,
+    pub incomplete: usize,
+    pub orphan: usize,
+    /// Per point k = 1..10: the distance of prediction and truth, one value per evaluated prediction.
+    #[serde(skip)]
+    pub errors: Vec<Vec<f64>>,
+    pub per_point: Vec<MeanStd>,
+    pub ade: MeanStd,
+    pub fde: MeanStd,
+}
+
+/// A predicted track beside what happened, for the plot.
+#[derive(Debug, Clone)]
+pub struct Example {
+    pub vehicle: String,
+    pub observed: [Point; HORIZON],
+    pub truth: [Point; HORIZON],
+    pub predicted: BTreeMap<String, [Point; HORIZON]>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub dir: PathBuf,
+    pub positions: usize,
+    pub windows: usize,
+    pub models: Vec<ModelErrors>,
+    pub examples: Vec<Example>,
+}
+
+/// Resampled truth of one vehicle at one (dt, max_gap): grid time → point.
+fn resampled(positions: &[&Position], dt: f64, max_gap: f64) -> HashMap<i64, Point> {
+    let mut r = Resampler::new(dt, max_gap);
+    let mut out = HashMap::new();
+    for p in positions {
+        if let Ok(a) = r.push(p.t_ns, p.point()) {
+            out.extend(a.points);
+        }
+    }
+    out
+}
+
+/// Computes the report over the tables in `dir`.
+pub fn compute(dir: &Path, examples: usize) -> Result<Report, ReportError> {
+    let positions: Vec<Position> = read_table(dir)?;
+    let windows: Vec<Window> = read_table(dir)?;
+    let predictions: Vec<Prediction> = read_table(dir)?;
+
+    let mut by_vehicle: HashMap<&str, Vec<&Position>> = HashMap::new();
+    for p in &positions {
+        by_vehicle.entry(p.vehicle.as_str()).or_default().push(p);
+    }
+    // The order the window stage saw them: the order received (stable for equal stamps).
+    for v in by_vehicle.values_mut() {
+        v.sort_by_key(|p| (p.recv_ns, p.seq));
+    }
+    let window_of: HashMap<(&str, u64, i64), &Window> = windows
+        .iter()
+        .map(|w| ((w.vehicle.as_str(), w.seq, w.t_last_ns), w))
+        .collect();
+
+    let mut truth_cache: HashMap<(&str, i64, i64), HashMap<i64, Point>> = HashMap::new();
+    let mut models: BTreeMap<String, ModelErrors> = BTreeMap::new();
+    let mut example_rows: BTreeMap<(String, u64, i64), Example> = BTreeMap::new();
+    for pr in &predictions {
+        let m = models
+            .entry(pr.model.clone())
+            .or_insert_with(|| ModelErrors {
+                model: pr.model.clone(),
+                predictions: 0,
+                evaluated: 0,
+                incomplete: 0,
+                orphan: 0,
+                errors: vec![Vec::new(); HORIZON],
+                per_point: Vec::new(),
+                ade: MeanStd::of(&[]),
+                fde: MeanStd::of(&[]),
+            });
+        m.predictions += 1;
+        let Some(w) = window_of.get(&(pr.vehicle.as_str(), pr.window_seq, pr.t_last_ns)) else {
+            m.orphan += 1;
+            continue;
+        };
+        let key = (
+            pr.vehicle.as_str(),
+            secs_to_ns(pr.dt),
+            secs_to_ns(w.max_gap),
+        );
+        let truth = truth_cache.entry(key).or_insert_with(|| {
+            by_vehicle
+                .get(pr.vehicle.as_str())
+                .map(|ps| resampled(ps, pr.dt, w.max_gap))
+                .unwrap_or_default()
+        });
+        let dt_ns = secs_to_ns(pr.dt);
+        let future: Option<Vec<Point>> = (1..=HORIZON as i64)
+            .map(|k| truth.get(&(pr.t_last_ns + k * dt_ns)).copied())
+            .collect();
+        let Some(future) = future else {
+            m.incomplete += 1;
+            continue;
+        };
+        m.evaluated += 1;
+        for k in 0..HORIZON {
+            m.errors[k].push(dist(&pr.points[k], &future[k]));
+        }
+        // Examples: the first windows (by vehicle, seq) that some model predicted, every model on them.
+        let ek = (pr.vehicle.clone(), pr.window_seq, pr.t_last_ns);
+        if example_rows.len() < examples || example_rows.contains_key(&ek) {
+            let e = example_rows.entry(ek).or_insert_with(|| Example {
+                vehicle: pr.vehicle.clone(),
+                observed: w.points,
+                truth: std::array::from_fn(|k| future[k]),
+                predicted: BTreeMap::new(),
+            });
+            e.predicted.insert(pr.model.clone(), pr.points);
+        }
+    }
+    let models = models
+        .into_values()
+        .map(|mut m| {
+            m.per_point = m.errors.iter().map(|e| MeanStd::of(e)).collect();
+            let all: Vec<f64> = (0..m.evaluated)
+                .map(|i| m.errors.iter().map(|e| e[i]).sum::<f64>() / HORIZON as f64)
+                .collect();
+            m.ade = MeanStd::of(&all);
+            m.fde = m.per_point[HORIZON - 1];
+            m
+        })
+        .collect();
+    Ok(Report {
+        dir: dir.to_path_buf(),
+        positions: positions.len(),
+        windows: windows.len(),
+        models,
+        examples: example_rows.into_values().collect(),
+    })
+}

@@ -1,0 +1,240 @@
+//! A component's view of the bus: its input queue, its output, its stop signal and counters.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Display;
+use std::time::Instant;
+
+use tracing::{trace, warn};
+
+use crate::bus::zenoh::{Delivery, Output};
+use crate::bus::{BusError, Topic};
+use crate::msg::{EndOfStream, Message};
+
+/// One message addressed to a vehicle, as a component receives it.
+#[derive(Debug)]
+pub struct Incoming {
+    /// Index of the input (in the order of the pipeline file) it came on.
+    pub input: usize,
+    pub vehicle: String,
+    pub payload: Vec<u8>,
+}
+
+/// Result of waiting with a deadline.
+#[derive(Debug)]
+pub enum Recv {
+    Msg(Incoming),
+    Timeout,
+    End,
+}
+
+/// Counts of what a component did, reported when it ends.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Counters {
+    pub received: u64,
+    pub sent: u64,
+    /// Dropped messages by reason, e.g. `out_of_order`.
+    pub dropped: BTreeMap<String, u64>,
+}
+
+struct Input {
+    topic: Topic,
+    /// Producers of this topic that have not yet ended.
+    pending: BTreeSet<String>,
+}
+
+pub struct Io {
+    id: String,
+    site: String,
+    rx: flume::Receiver<Delivery>,
+    stop: flume::Receiver<()>,
+    stopping: bool,
+    inputs: Vec<Input>,
+    output: Option<Output>,
+    counters: Counters,
+}
+
+impl Io {
+    pub(crate) fn new(
+        id: &str,
+        site: &str,
+        rx: flume::Receiver<Delivery>,
+        stop: flume::Receiver<()>,
+        inputs: Vec<(Topic, BTreeSet<String>)>,
+        output: Option<Output>,
+    ) -> Self {
+        Self {
+            id: id.to_string(),
+            site: site.to_string(),
+            rx,
+            stop,
+            stopping: false,
+            inputs: inputs
+                .into_iter()
+                .map(|(topic, pending)| Input { topic, pending })
+                .collect(),
+            output,
+            counters: Counters::default(),
+        }
+    }
+
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    pub fn site(&self) -> &str {
+        &self.site
+    }
+
+    pub fn input_topic(&self, input: usize) -> Option<&Topic> {
+        self.inputs.get(input).map(|i| &i.topic)
+    }
+
+    /// Has a stop been requested (SIGTERM, or the run is ending)?
+    pub fn stop_requested(&mut self) -> bool {
+        if !self.stopping && matches!(self.stop.try_recv(), Err(flume::TryRecvError::Disconnected))
+        {
+            self.stopping = true;
+        }
+        self.stopping
+    }
+
+    /// Sleeps until `deadline`; `false` if a stop came first.
+    pub fn sleep_until(&mut self, deadline: Instant) -> bool {
+        if self.stop_requested() {
+            return false;
+        }
+        match self.stop.recv_deadline(deadline) {
+            Err(flume::RecvTimeoutError::Timeout) => true,
+            _ => {
+                self.stopping = true;
+                false
+            }
+        }
+    }
+
+    /// Next message; `None` once every input has ended, or after a stop once the queue is drained.
+    pub fn recv(&mut self) -> Option<Incoming> {
+        loop {
+            match self.recv_deadline(None) {
+                Recv::Msg(m) => return Some(m),
+                Recv::End => return None,
+                Recv::Timeout => {}
+            }
+        }
+    }
+
+    /// Like [`Io::recv`], but gives up at `deadline`.
+    pub fn recv_until(&mut self, deadline: Instant) -> Recv {
+        self.recv_deadline(Some(deadline))
+    }
+
+    fn all_ended(&self) -> bool {
+        self.inputs.iter().all(|i| i.pending.is_empty())
+    }
+
+    fn recv_deadline(&mut self, deadline: Option<Instant>) -> Recv {
+        loop {
+            if self.all_ended() {
+                return Recv::End;
+            }
+            let got = if self.stop_requested() {
+                // Stopping: hand over what is already queued (accepted data is never lost), then end.
+                match self.rx.try_recv() {
+                    Ok(d) => Some(d),
+                    Err(_) => return Recv::End,
+                }
+            } else {
+                enum Ev {
+                    Data(Option<Delivery>),
+                    Stop,
+                }
+                let sel = flume::Selector::new()
+                    .recv(&self.rx, |r| Ev::Data(r.ok()))
+                    .recv(&self.stop, |_| Ev::Stop);
+                let ev = match deadline {
+                    Some(d) => match sel.wait_deadline(d) {
+                        Ok(ev) => ev,
+                        Err(_) => return Recv::Timeout,
+                    },
+                    None => sel.wait(),
+                };
+                match ev {
+                    Ev::Data(d) => d,
+                    Ev::Stop => {
+                        self.stopping = true;
+                        continue;
+                    }
+                }
+            };
+            let Some(d) = got else { return Recv::End };
+            if let Some(m) = self.accept(d) {
+                return Recv::Msg(m);
+            }
+        }
+    }
+
+    /// Sorts a delivery into data (returned) or end of stream (recorded).
+    fn accept(&mut self, d: Delivery) -> Option<Incoming> {
+        let input = self.inputs.get_mut(d.input)?;
+        match input.topic.vehicle_of(&self.site, &d.key) {
+            Some(vehicle) => {
+                self.counters.received += 1;
+                trace!(key = %d.key, "received");
+                Some(Incoming {
+                    input: d.input,
+                    vehicle: vehicle.to_string(),
+                    payload: d.payload,
+                })
+            }
+            None => {
+                match EndOfStream::decode(&d.payload) {
+                    Ok(eos) if input.pending.remove(&eos.producer) => {
+                        tracing::debug!(topic = %input.topic, producer = %eos.producer, "end of stream");
+                    }
+                    Ok(eos) => {
+                        warn!(topic = %input.topic, producer = %eos.producer, "end of stream from an unexpected producer, ignored")
+                    }
+                    Err(e) => warn!(key = %d.key, error = %e, "malformed end of stream, ignored"),
+                }
+                None
+            }
+        }
+    }
+
+    /// Publishes `msg` about `vehicle` on this component's output.
+    pub fn publish<M: Message>(&mut self, vehicle: &str, msg: &M) -> Result<(), BusError> {
+        if let Some(out) = self.output.as_mut() {
+            out.put(vehicle, msg.encode())?;
+            self.counters.sent += 1;
+        }
+        Ok(())
+    }
+
+    /// Counts and logs a dropped message. Logs the first few of each reason, then every 1000th.
+    pub fn drop_msg(&mut self, reason: &str, detail: impl Display) {
+        let n = self.counters.dropped.entry(reason.to_string()).or_insert(0);
+        *n += 1;
+        if *n <= 5 || *n % 1000 == 0 {
+            warn!(reason, count = *n, "dropped: {detail}");
+        }
+    }
+
+    /// Adds `n` drops of `reason` counted before the component started (e.g. while loading a file).
+    pub fn add_drops(&mut self, reason: &str, n: u64) {
+        if n > 0 {
+            *self.counters.dropped.entry(reason.to_string()).or_insert(0) += n;
+        }
+    }
+
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// Publishes end of stream on the output. Called by the runtime when `run` returns.
+    pub(crate) fn finish(&mut self) -> Result<(), BusError> {
+        match &self.output {
+            Some(out) => out.end(&self.id),
+            None => Ok(()),
+        }
+    }
+}

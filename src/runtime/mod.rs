@@ -1,0 +1,235 @@
+//! Runs components: all of a pipeline in one process (`touchdown run`) or one of them
+//! (`touchdown stage ID`), each on its own thread, connected through one zenoh session.
+//!
+//! Start-up: every selected component is built first (a bad file or config fails here, before
+//! anything runs), then subscribes its inputs and declares its liveliness token
+//! `touchdown/<site>/health/<id>`; a component starts producing only once every consumer of its
+//! output (per the pipeline file) is alive, so no message is published before it can be heard.
+//! Shutdown: the first SIGINT/SIGTERM stops the sources (in `stage` mode of a non-source, the
+//! stage itself); the rest drain and end on end-of-stream. A second signal stops every
+//! component, each after handing on what it had already queued.
+
+mod io;
+
+use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
+
+use thiserror::Error;
+use tracing::{Instrument, error, info, info_span};
+
+pub use io::{Counters, Incoming, Io, Recv};
+
+use crate::bus::zenoh::{Output, await_alive, open, subscribe};
+use crate::bus::{BusError, Topic, topic::health_key};
+use crate::component::{BuildError, ComponentError};
+use crate::msg::{Position, Prediction, Window};
+use crate::pipeline::{Pipeline, Role};
+
+#[derive(Debug, Error)]
+pub enum RunError {
+    #[error("no component {0:?} in the pipeline")]
+    UnknownComponent(String),
+    #[error("component {id:?} ({type_name}) cannot start: {source}")]
+    Build {
+        id: String,
+        type_name: String,
+        source: BuildError,
+    },
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("cannot start the runtime: {0}")]
+    Runtime(String),
+    #[error("{} component(s) failed: {}", .0.len(), .0.join("; "))]
+    Failed(Vec<String>),
+}
+
+/// What one component did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ComponentReport {
+    pub id: String,
+    pub type_name: String,
+    pub counters: Counters,
+    pub seconds: f64,
+    pub error: Option<String>,
+}
+
+/// Runs `only` (one component id) or every component of `p` until they end.
+pub fn run(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, RunError> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| RunError::Runtime(e.to_string()))?;
+    rt.block_on(run_async(p, only))
+}
+
+struct Running {
+    id: String,
+    type_name: String,
+    role: Role,
+    stop: Option<flume::Sender<()>>,
+    handle: tokio::task::JoinHandle<(Counters, Option<String>, f64)>,
+}
+
+async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, RunError> {
+    let selected: Vec<_> = match only {
+        Some(id) => vec![
+            p.entry(id)
+                .ok_or_else(|| RunError::UnknownComponent(id.to_string()))?,
+        ],
+        None => p.components.iter().collect(),
+    };
+    // Build everything before touching the bus: start-up problems fail here.
+    let mut built = Vec::new();
+    for e in &selected {
+        let c = p.build(e).map_err(|source| RunError::Build {
+            id: e.id.clone(),
+            type_name: e.type_name.clone(),
+            source,
+        })?;
+        built.push((*e, c));
+    }
+    let session = open(&p.bus).await?;
+    info!(site = %p.site, listen = ?p.bus.listen, connect = ?p.bus.connect, "bus open");
+
+    let mut prepared = Vec::new();
+    let mut tokens = Vec::new();
+    for (e, c) in built {
+        let (tx, rx) = flume::bounded(p.bus.queue);
+        let mut subs = Vec::new();
+        let mut inputs = Vec::new();
+        for (i, t) in e.inputs.iter().enumerate() {
+            subs.push(subscribe(&session, &p.site, t, i, tx.clone()).await?);
+            inputs.push((t.clone(), p.producers(t)));
+        }
+        drop(tx);
+        let output = e.output.clone().map(|t| match &t {
+            Topic::Position => Output::new::<Position>(session.clone(), &p.site, t),
+            Topic::Window => Output::new::<Window>(session.clone(), &p.site, t),
+            Topic::Prediction { .. } => Output::new::<Prediction>(session.clone(), &p.site, t),
+        });
+        let key = health_key(&p.site, &e.id);
+        let token = session
+            .liveliness()
+            .declare_token(key.clone())
+            .await
+            .map_err(|err| BusError::Declare {
+                what: "liveliness token",
+                key,
+                why: err.to_string(),
+            })?;
+        tokens.push(token);
+        let (stop_tx, stop_rx) = flume::bounded::<()>(1);
+        let io = Io::new(&e.id, &p.site, rx, stop_rx, inputs, output);
+        prepared.push((e, c, io, subs, stop_tx));
+    }
+
+    // Producers wait for their consumers (which may be other processes) to be alive.
+    let consumers: BTreeSet<String> = prepared
+        .iter()
+        .filter_map(|(e, ..)| e.output.as_ref())
+        .flat_map(|t| p.consumers(t))
+        .collect();
+    info!(waiting_for = ?consumers, "waiting for consumers");
+    await_alive(
+        &session,
+        &p.site,
+        &consumers,
+        Duration::from_secs_f64(p.bus.startup_timeout),
+    )
+    .await?;
+
+    let mut running = Vec::new();
+    for (e, c, mut io, subs, stop_tx) in prepared {
+        let span = info_span!("component", id = %e.id, r#type = %e.type_name);
+        let handle = tokio::task::spawn_blocking(move || {
+            let _enter = span.enter();
+            let started = Instant::now();
+            info!("started");
+            let mut err = c.run(&mut io).err().map(|e: ComponentError| e.to_string());
+            if let Err(e) = io.finish() {
+                err.get_or_insert(e.to_string());
+            }
+            drop(subs);
+            let secs = started.elapsed().as_secs_f64();
+            match &err {
+                Some(e) => error!(error = %e, "stopped with an error"),
+                None => info!(counters = ?io.counters(), seconds = secs, "ended"),
+            }
+            (io.counters().clone(), err, secs)
+        });
+        running.push(Running {
+            id: e.id.clone(),
+            type_name: e.type_name.clone(),
+            role: e.role,
+            stop: Some(stop_tx),
+            handle,
+        });
+    }
+
+    supervise(&mut running)
+        .instrument(info_span!("runtime"))
+        .await;
+
+    let mut reports = Vec::new();
+    let mut failed = Vec::new();
+    for r in running {
+        let (counters, error, seconds) = match r.handle.await {
+            Ok(v) => v,
+            Err(e) => (Counters::default(), Some(format!("panicked: {e}")), 0.0),
+        };
+        if let Some(e) = &error {
+            failed.push(format!("{}: {e}", r.id));
+        }
+        reports.push(ComponentReport {
+            id: r.id,
+            type_name: r.type_name,
+            counters,
+            seconds,
+            error,
+        });
+    }
+    drop(tokens);
+    let _ = session.close().await;
+    if failed.is_empty() {
+        Ok(reports)
+    } else {
+        Err(RunError::Failed(failed))
+    }
+}
+
+/// Waits for every component to end, turning signals into stops.
+async fn supervise(running: &mut [Running]) {
+    let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            error!("cannot watch SIGTERM: {e}");
+            None
+        }
+    };
+    let mut signals = 0;
+    loop {
+        if running.iter().all(|r| r.handle.is_finished()) {
+            return;
+        }
+        let got_signal = tokio::select! {
+            _ = tokio::signal::ctrl_c() => true,
+            _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => true,
+            _ = tokio::time::sleep(Duration::from_millis(50)) => false,
+        };
+        if !got_signal {
+            continue;
+        }
+        signals += 1;
+        let has_sources = running
+            .iter()
+            .any(|r| r.role == Role::Source && r.stop.is_some());
+        for r in running.iter_mut() {
+            // Dropping the sender is the stop: every wait on it returns at once.
+            if signals > 1 || !has_sources || r.role == Role::Source {
+                r.stop.take();
+            }
+        }
+        info!(signals, "stop requested");
+    }
+}

@@ -1,0 +1,369 @@
+//! Sink `parquet`: writes every input to Parquet tables under `dir`.
+//!
+//! Layout: `<dir>/<table>/date=YYYY-MM-DD/part-<start>-<sink>-<n>.parquet`, one table per message
+//! kind (`position`, `window`, `prediction`; see [`crate::tables`]), zstd-compressed, the date
+//! (UTC) taken from each row's wall-clock time. A file is written under a hidden temporary name
+//! (`.part-….parquet.tmp`) and renamed when closed: on rotation (`max_rows` rows or `max_age`
+//! seconds), at end of input, and on SIGTERM (the queue is drained first). So every
+//! `*.parquet` file is complete and readable; only a killed process leaves a `.tmp` behind.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::WriterProperties;
+use serde::Deserialize;
+use tracing::{debug, info};
+
+use crate::bus::Topic;
+use crate::component::{BuildError, Component, ComponentError};
+use crate::msg::{Message, Position, Prediction, Window};
+use crate::pipeline::BuildCx;
+use crate::runtime::{Io, Recv};
+use crate::tables::Row;
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParquetConfig {
+    /// Output directory (created); relative to the pipeline file.
+    pub dir: PathBuf,
+    /// Close a file after this many rows.
+    #[serde(default = "default_max_rows")]
+    pub max_rows: u64,
+    /// Close a file this many seconds after it was opened.
+    #[serde(default = "default_max_age")]
+    pub max_age: f64,
+    /// Rows buffered before they are handed to the Parquet writer (and rows per row group).
+    #[serde(default = "default_batch_rows")]
+    pub batch_rows: usize,
+    /// zstd level, 1..=22.
+    #[serde(default = "default_zstd_level")]
+    pub zstd_level: i32,
+}
+
+fn default_max_rows() -> u64 {
+    1_000_000
+}
+fn default_max_age() -> f64 {
+    300.0
+}
+fn default_batch_rows() -> usize {
+    8192
+}
+fn default_zstd_level() -> i32 {
+    3
+}
+
+impl ParquetConfig {
+    pub fn problems(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.max_rows == 0 {
+            out.push("max_rows must be >= 1".into());
+        }
+        if !(self.max_age > 0.0 && self.max_age.is_finite()) {
+            out.push(format!("max_age = {} must be > 0 seconds", self.max_age));
+        }
+        if self.batch_rows == 0 {
+            out.push("batch_rows must be >= 1".into());
+        }
+        if ZstdLevel::try_new(self.zstd_level).is_err() {
+            out.push(format!(
+                "zstd_level = {} must be in 1..=22",
+                self.zstd_level
+            ));
+        }
+        out
+    }
+
+    pub fn build(&self, cx: &BuildCx) -> Result<ParquetSink, BuildError> {
+        let dir = cx.resolve(&self.dir);
+        std::fs::create_dir_all(&dir).map_err(|e| BuildError::File {
+            path: dir.clone(),
+            why: format!("cannot create: {e}"),
+        })?;
+        let level =
+            ZstdLevel::try_new(self.zstd_level).map_err(|e| BuildError::Invalid(e.to_string()))?;
+        let props = WriterProperties::builder()
+            .set_compression(Compression::ZSTD(level))
+            .set_max_row_group_row_count(Some(self.batch_rows.max(1024)))
+            .build();
+        let sink = cx.id().to_string();
+        Ok(ParquetSink {
+            positions: TableWriter::new(
+                dir.join(Position::TABLE),
+                sink.clone(),
+                props.clone(),
+                self.clone(),
+            ),
+            windows: TableWriter::new(
+                dir.join(Window::TABLE),
+                sink.clone(),
+                props.clone(),
+                self.clone(),
+            ),
+            predictions: TableWriter::new(dir.join(Prediction::TABLE), sink, props, self.clone()),
+        })
+    }
+}
+
+/// Errors of writing one table.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {why}")]
+pub struct WriteError {
+    pub path: PathBuf,
+    pub why: String,
+}
+
+impl From<WriteError> for ComponentError {
+    fn from(e: WriteError) -> Self {
+        ComponentError::File {
+            path: e.path,
+            why: e.why,
+        }
+    }
+}
+
+struct OpenFile {
+    writer: ArrowWriter<File>,
+    tmp: PathBuf,
+    path: PathBuf,
+    day: String,
+    rows: u64,
+}
+
+/// One table: buffered rows and the file being written.
+pub struct TableWriter<R: Row> {
+    dir: PathBuf,
+    sink: String,
+    props: WriterProperties,
+    cfg: ParquetConfig,
+    started_ns: i64,
+    buf: Vec<R>,
+    buf_day: Option<String>,
+    open: Option<OpenFile>,
+    next_file: u64,
+    /// When the first row of the current file arrived (its age counts from then).
+    first_row_at: Option<Instant>,
+    /// Files closed so far.
+    pub closed: Vec<PathBuf>,
+    pub rows: u64,
+}
+
+fn day_of(ns: i64) -> String {
+    chrono::DateTime::from_timestamp_nanos(ns)
+        .format("%Y-%m-%d")
+        .to_string()
+}
+
+impl<R: Row> TableWriter<R> {
+    pub fn new(dir: PathBuf, sink: String, props: WriterProperties, cfg: ParquetConfig) -> Self {
+        Self {
+            dir,
+            sink,
+            props,
+            cfg,
+            started_ns: crate::msg::now_ns(),
+            buf: Vec::new(),
+            buf_day: None,
+            open: None,
+            next_file: 0,
+            first_row_at: None,
+            closed: Vec::new(),
+            rows: 0,
+        }
+    }
+
+    fn err(path: &Path, e: impl ToString) -> WriteError {
+        WriteError {
+            path: path.to_path_buf(),
+            why: e.to_string(),
+        }
+    }
+
+    pub fn push(&mut self, row: R) -> Result<(), WriteError> {
+        let day = day_of(row.wall_ns());
+        if self.buf_day.as_ref().is_some_and(|d| *d != day) {
+            // A new day starts a new partition: finish the old day's file.
+            self.flush()?;
+            self.close()?;
+        }
+        self.buf_day = Some(day);
+        self.first_row_at.get_or_insert_with(Instant::now);
+        self.buf.push(row);
+        if self.buf.len() >= self.cfg.batch_rows {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Hands buffered rows to the file of their day, opening one if needed, rotating on size.
+    fn flush(&mut self) -> Result<(), WriteError> {
+        let Some(day) = self.buf_day.clone() else {
+            return Ok(());
+        };
+        if self.buf.is_empty() {
+            return Ok(());
+        }
+        if self.open.as_ref().is_some_and(|f| f.day != day) {
+            self.close()?;
+        }
+        if self.open.is_none() {
+            self.open = Some(self.create(&day)?);
+        }
+        let batch = R::to_batch(&self.buf).map_err(|e| Self::err(&self.dir, e))?;
+        let n = self.buf.len() as u64;
+        if let Some(f) = self.open.as_mut() {
+            f.writer.write(&batch).map_err(|e| Self::err(&f.tmp, e))?;
+            f.rows += n;
+        }
+        self.rows += n;
+        self.buf.clear();
+        if self
+            .open
+            .as_ref()
+            .is_some_and(|f| f.rows >= self.cfg.max_rows)
+        {
+            self.close()?;
+        }
+        Ok(())
+    }
+
+    fn create(&mut self, day: &str) -> Result<OpenFile, WriteError> {
+        let dir = self.dir.join(format!("date={day}"));
+        std::fs::create_dir_all(&dir).map_err(|e| Self::err(&dir, e))?;
+        let name = format!(
+            "part-{}-{}-{:05}.parquet",
+            self.started_ns, self.sink, self.next_file
+        );
+        self.next_file += 1;
+        let path = dir.join(&name);
+        let tmp = dir.join(format!(".{name}.tmp"));
+        let file = File::create(&tmp).map_err(|e| Self::err(&tmp, e))?;
+        let writer = ArrowWriter::try_new(file, R::schema(), Some(self.props.clone()))
+            .map_err(|e| Self::err(&tmp, e))?;
+        debug!(file = %tmp.display(), "opened");
+        Ok(OpenFile {
+            writer,
+            tmp,
+            path,
+            day: day.to_string(),
+            rows: 0,
+        })
+    }
+
+    /// Finishes the open file: footer, fsync, rename to its final name.
+    fn close(&mut self) -> Result<(), WriteError> {
+        let Some(f) = self.open.take() else {
+            return Ok(());
+        };
+        self.first_row_at = None;
+        let file = f.writer.into_inner().map_err(|e| Self::err(&f.tmp, e))?;
+        file.sync_all().map_err(|e| Self::err(&f.tmp, e))?;
+        std::fs::rename(&f.tmp, &f.path).map_err(|e| Self::err(&f.path, e))?;
+        info!(file = %f.path.display(), rows = f.rows, "parquet file closed");
+        self.closed.push(f.path);
+        Ok(())
+    }
+
+    /// When the current file (open, or still only buffered) must be closed by age.
+    fn deadline(&self) -> Option<Instant> {
+        self.first_row_at
+            .map(|t| t + Duration::from_secs_f64(self.cfg.max_age))
+    }
+
+    /// Rotates by age: writes and closes the current file once `max_age` has passed.
+    fn rotate_if_due(&mut self, now: Instant) -> Result<(), WriteError> {
+        if self.deadline().is_some_and(|d| now >= d) {
+            self.flush()?;
+            self.close()?;
+        }
+        Ok(())
+    }
+
+    /// Writes everything buffered and closes the file.
+    pub fn finish(&mut self) -> Result<(), WriteError> {
+        self.flush()?;
+        self.close()
+    }
+}
+
+pub struct ParquetSink {
+    positions: TableWriter<Position>,
+    windows: TableWriter<Window>,
+    predictions: TableWriter<Prediction>,
+}
+
+impl ParquetSink {
+    fn deadline(&self) -> Instant {
+        [
+            self.positions.deadline(),
+            self.windows.deadline(),
+            self.predictions.deadline(),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+        .unwrap_or_else(|| Instant::now() + Duration::from_secs(3600))
+    }
+
+    fn rotate(&mut self) -> Result<(), WriteError> {
+        let now = Instant::now();
+        self.positions.rotate_if_due(now)?;
+        self.windows.rotate_if_due(now)?;
+        self.predictions.rotate_if_due(now)
+    }
+
+    fn finish(&mut self) -> Result<(), WriteError> {
+        self.positions.finish()?;
+        self.windows.finish()?;
+        self.predictions.finish()
+    }
+}
+
+fn decode_into<M: Message + Row>(
+    io: &mut Io,
+    w: &mut TableWriter<M>,
+    payload: &[u8],
+) -> Result<(), WriteError> {
+    match M::decode(payload) {
+        Ok(m) => w.push(m),
+        Err(e) => {
+            io.drop_msg("malformed", e);
+            Ok(())
+        }
+    }
+}
+
+impl Component for ParquetSink {
+    fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
+        let result = (|| -> Result<(), WriteError> {
+            loop {
+                match io.recv_until(self.deadline()) {
+                    Recv::Msg(m) => match io.input_topic(m.input).cloned() {
+                        Some(Topic::Position) => decode_into(io, &mut self.positions, &m.payload)?,
+                        Some(Topic::Window) => decode_into(io, &mut self.windows, &m.payload)?,
+                        Some(Topic::Prediction { .. }) => {
+                            decode_into(io, &mut self.predictions, &m.payload)?
+                        }
+                        None => {}
+                    },
+                    Recv::Timeout => self.rotate()?,
+                    Recv::End => return Ok(()),
+                }
+            }
+        })();
+        // Close what is open even after an error: rows already written stay readable.
+        let closed = self.finish();
+        result?;
+        closed?;
+        info!(
+            positions = self.positions.rows,
+            windows = self.windows.rows,
+            predictions = self.predictions.rows,
+            "parquet sink done"
+        );
+        Ok(())
+    }
+}

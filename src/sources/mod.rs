@@ -1,0 +1,46 @@
+//! Sources: components that bring positions into the pipeline.
+//!
+//! One file per source `type`; this registry maps the name to its config and builder.
+
+pub mod replay;
+pub mod simulate;
+
+use crate::component::{BuildError, Component};
+use crate::pipeline::{BuildCx, CheckCx};
+
+#[derive(Debug, Clone)]
+pub enum SourceConfig {
+    Replay(replay::ReplayConfig),
+    Simulate(simulate::SimulateConfig),
+}
+
+impl SourceConfig {
+    pub const TYPES: &'static [&'static str] = &["replay", "simulate"];
+
+    pub fn parse(type_name: &str, t: toml::Table) -> Result<Self, String> {
+        let v = toml::Value::Table(t);
+        let e = |e: toml::de::Error| e.message().to_string();
+        match type_name {
+            "replay" => v.try_into().map(Self::Replay).map_err(e),
+            "simulate" => v.try_into().map(Self::Simulate).map_err(e),
+            other => Err(format!(
+                "unknown source type {other:?} (known: {:?})",
+                Self::TYPES
+            )),
+        }
+    }
+
+    pub fn problems(&self, cx: &CheckCx) -> Vec<String> {
+        match self {
+            Self::Replay(c) => c.problems(cx),
+            Self::Simulate(c) => c.problems(),
+        }
+    }
+
+    pub fn build(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(match self {
+            Self::Replay(c) => Box::new(c.build(cx)?),
+            Self::Simulate(c) => Box::new(c.build(cx)?),
+        })
+    }
+}

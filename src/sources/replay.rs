@@ -1,0 +1,133 @@
+//! Source `replay`: plays recorded flight logs as live positions.
+//!
+//! Each flight of the log (`flight_id,t,x,y,z`, CSV or Parquet) becomes one vehicle, and all
+//! flights start together: a sample is due `(t - t_first_of_its_flight) / speed` seconds after
+//! the start. `speed = 0` plays as fast as the pipeline takes them: publishing blocks under
+//! back-pressure, so nothing is dropped. Vehicle time is the log's own `t`. Rows that cannot be
+//! read are dropped, counted and logged at load. At the end of the log, or on stop, the source
+//! ends and the runtime publishes end of stream.
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use serde::Deserialize;
+use tracing::info;
+
+use crate::component::{BuildError, Component, ComponentError};
+use crate::data::{Flights, read_flights};
+use crate::msg::{Position, now_ns};
+use crate::pipeline::{BuildCx, CheckCx};
+use crate::resample::secs_to_ns;
+use crate::runtime::Io;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// Flight log, `.csv` or `.parquet`; relative to the pipeline file.
+    pub path: PathBuf,
+    /// Flights to play (all if empty).
+    #[serde(default)]
+    pub flights: Vec<String>,
+    /// Real-time factor; 0 plays as fast as the pipeline accepts.
+    #[serde(default = "default_speed")]
+    pub speed: f64,
+    /// Frame name put on every position.
+    #[serde(default = "default_frame")]
+    pub frame: String,
+}
+
+fn default_speed() -> f64 {
+    1.0
+}
+pub(crate) fn default_frame() -> String {
+    "site-enu".to_string()
+}
+
+impl ReplayConfig {
+    pub fn problems(&self, cx: &CheckCx) -> Vec<String> {
+        let mut out = Vec::new();
+        let p = cx.resolve(&self.path);
+        if !p.is_file() {
+            out.push(format!("path {} does not exist", p.display()));
+        }
+        if !(self.speed >= 0.0 && self.speed.is_finite()) {
+            out.push(format!(
+                "speed = {} must be >= 0 (0 = as fast as possible)",
+                self.speed
+            ));
+        }
+        out
+    }
+
+    pub fn build(&self, cx: &BuildCx) -> Result<Replay, BuildError> {
+        let path = cx.resolve(&self.path);
+        let flights =
+            read_flights(&path, &self.flights).map_err(|e| BuildError::Invalid(e.to_string()))?;
+        info!(path = %path.display(), flights = flights.flights.len(), rows = flights.rows(), "replay loaded");
+        Ok(Replay {
+            cfg: self.clone(),
+            flights,
+        })
+    }
+}
+
+pub struct Replay {
+    cfg: ReplayConfig,
+    flights: Flights,
+}
+
+impl Component for Replay {
+    fn run(self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
+        for (reason, n) in &self.flights.dropped {
+            io.add_drops(reason, *n);
+        }
+        let flights = &self.flights.flights;
+        // Merge flights by their time since their own first sample; within a flight, file order.
+        let t0: Vec<f64> = flights
+            .iter()
+            .map(|f| f.samples.first().map(|s| s.0).unwrap_or(0.0))
+            .collect();
+        let due = |f: usize, i: usize| secs_to_ns(flights[f].samples[i].0 - t0[f]);
+        let mut heap: BinaryHeap<Reverse<(i64, usize, usize)>> = flights
+            .iter()
+            .enumerate()
+            .filter(|(_, fl)| !fl.samples.is_empty())
+            .map(|(f, _)| Reverse((due(f, 0), f, 0)))
+            .collect();
+        let start = Instant::now();
+        let source = io.id().to_string();
+        let site = io.site().to_string();
+        while let Some(Reverse((rel_ns, f, i))) = heap.pop() {
+            if self.cfg.speed > 0.0 {
+                let wait = Duration::from_secs_f64((rel_ns.max(0) as f64 / 1e9) / self.cfg.speed);
+                if !io.sleep_until(start + wait) {
+                    break;
+                }
+            } else if io.stop_requested() {
+                break;
+            }
+            let fl = &flights[f];
+            let (t, p) = fl.samples[i];
+            let pos = Position {
+                site: site.clone(),
+                vehicle: fl.id.clone(),
+                source: source.clone(),
+                frame: self.cfg.frame.clone(),
+                t_ns: secs_to_ns(t),
+                recv_ns: now_ns(),
+                seq: i as u64,
+                x: p[0],
+                y: p[1],
+                z: p[2],
+            };
+            io.publish(&fl.id, &pos)?;
+            if i + 1 < fl.samples.len() {
+                // Out-of-order stamps keep file order: never due before the previous row.
+                heap.push(Reverse((due(f, i + 1).max(rel_ns), f, i + 1)));
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,63 @@
+//! Stages: components that turn one input topic into one output topic.
+//!
+//! One file per stage `type`; this registry maps the name to its config and builder.
+
+pub mod cv;
+pub mod window;
+
+use crate::bus::Topic;
+use crate::component::{BuildError, Component};
+use crate::pipeline::{BuildCx, CheckCx};
+
+#[derive(Debug, Clone)]
+pub enum StageConfig {
+    Window(window::WindowConfig),
+    Cv(cv::CvConfig),
+}
+
+impl StageConfig {
+    pub const TYPES: &'static [&'static str] = &["window", "cv"];
+
+    pub fn parse(type_name: &str, t: toml::Table) -> Result<Self, String> {
+        let v = toml::Value::Table(t);
+        let e = |e: toml::de::Error| e.message().to_string();
+        match type_name {
+            "window" => v.try_into().map(Self::Window).map_err(e),
+            "cv" => v.try_into().map(Self::Cv).map_err(e),
+            other => Err(format!(
+                "unknown stage type {other:?} (known: {:?})",
+                Self::TYPES
+            )),
+        }
+    }
+
+    pub fn problems(&self, _cx: &CheckCx) -> Vec<String> {
+        match self {
+            Self::Window(c) => c.problems(),
+            Self::Cv(c) => c.problems(),
+        }
+    }
+
+    /// Can this stage take `t` as input?
+    pub fn accepts(&self, t: &Topic) -> bool {
+        match self {
+            Self::Window(_) => *t == Topic::Position,
+            Self::Cv(_) => *t == Topic::Window,
+        }
+    }
+
+    /// Can this stage produce `t`?
+    pub fn emits(&self, t: &Topic) -> bool {
+        match self {
+            Self::Window(_) => *t == Topic::Window,
+            Self::Cv(_) => matches!(t, Topic::Prediction { .. }),
+        }
+    }
+
+    pub fn build(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(match self {
+            Self::Window(c) => Box::new(c.build(cx)?),
+            Self::Cv(c) => Box::new(c.build(cx)?),
+        })
+    }
+}
