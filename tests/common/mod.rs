@@ -1,0 +1,131 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use touchdown::pipeline::{Override, Pipeline};
+
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_touchdown"))
+}
+
+/// The Python with the test peers installed (by ./ops/test). Never skips: a missing peer fails.
+pub fn python() -> PathBuf {
+    let p = std::env::var_os("TOUCHDOWN_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv/bin/python"));
+    assert!(
+        p.exists(),
+        "{} missing: run ./ops/test, which installs the Python peers",
+        p.display()
+    );
+    p
+}
+
+/// A TCP port free on 127.0.0.1 right now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+pub fn set(s: &str) -> Override {
+    s.parse().unwrap()
+}
+
+/// The demo pipeline writing into `out`, not listening on any port.
+pub fn demo(out: &Path, extra: &[&str]) -> Pipeline {
+    let mut ov = vec![
+        set(&format!("parquet.dir=\"{}\"", out.display())),
+        set("bus.listen=[]"),
+    ];
+    ov.extend(extra.iter().map(|s| set(s)));
+    Pipeline::load(&root().join("pipelines/demo.toml"), &ov).unwrap()
+}
+
+/// Kills the child when dropped, so a failing test leaves no process behind.
+pub struct Guard(pub Option<Child>);
+
+impl Guard {
+    pub fn spawn(cmd: &mut Command) -> Self {
+        Guard(Some(cmd.spawn().expect("spawn")))
+    }
+    pub fn pid(&self) -> u32 {
+        self.0.as_ref().map(|c| c.id()).unwrap_or(0)
+    }
+    /// Waits for exit with a watchdog; panics (and kills) on timeout.
+    pub fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        let child = self.0.as_mut().unwrap();
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(st) = child.try_wait().unwrap() {
+                self.0 = None;
+                return st;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "process {} did not exit within {timeout:?}",
+                child.id()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    pub fn sigterm(&self) {
+        let st = Command::new("kill")
+            .args(["-TERM", &self.pid().to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success());
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Waits until `cond` holds, checking every 20 ms; panics after `timeout` (a watchdog, not a
+/// performance assertion).
+pub fn wait_until(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !cond() {
+        assert!(
+            Instant::now() < deadline,
+            "timed out after {timeout:?} waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// All files under `dir`, recursively.
+pub fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(rd) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p)
+            } else {
+                out.push(p)
+            }
+        }
+    }
+    out.sort();
+    out
+}

@@ -1,0 +1,186 @@
+//! The demo pipeline in one process, over a real zenoh session, into real Parquet files.
+
+mod common;
+
+use std::collections::{BTreeMap, HashMap};
+
+use touchdown::data::read_flights;
+use touchdown::msg::{HORIZON, Position, Prediction, Window};
+use touchdown::report::{compute, read_table};
+use touchdown::resample::secs_to_ns;
+
+/// Truth at time `g` from the raw flight, written independently of the resampler: linear
+/// interpolation between the samples around `g`, none across a gap longer than `max_gap`.
+fn truth_at(samples: &[(i64, [f64; 3])], g: i64, max_gap: i64) -> Option<[f64; 3]> {
+    let i = samples.partition_point(|(t, _)| *t < g);
+    let (t1, p1) = *samples.get(i)?;
+    if t1 == g {
+        return Some(p1);
+    }
+    let (t0, p0) = *samples.get(i.checked_sub(1)?)?;
+    if t1 - t0 > max_gap {
+        return None;
+    }
+    let f = (g - t0) as f64 / (t1 - t0) as f64;
+    Some(std::array::from_fn(|k| p0[k] + (p1[k] - p0[k]) * f))
+}
+
+#[test]
+fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_gives() {
+    let out = tempfile::tempdir().unwrap();
+    let p = common::demo(out.path(), &[]);
+    let reports = touchdown::runtime::run(&p, None).unwrap();
+    let by_id: HashMap<&str, _> = reports.iter().map(|r| (r.id.as_str(), r)).collect();
+
+    // Every replayed position is in the table exactly once.
+    let flights = read_flights(&common::root().join("data/demo/flights.parquet"), &[]).unwrap();
+    let mut want: BTreeMap<(String, i64, u64), [u64; 3]> = BTreeMap::new();
+    for f in &flights.flights {
+        for (i, (t, p)) in f.samples.iter().enumerate() {
+            want.insert(
+                (f.id.clone(), secs_to_ns(*t), i as u64),
+                p.map(f64::to_bits),
+            );
+        }
+    }
+    let positions: Vec<Position> = read_table(out.path()).unwrap();
+    assert_eq!(positions.len(), flights.rows());
+    assert_eq!(by_id["replay"].counters.sent as usize, flights.rows());
+    let have: BTreeMap<(String, i64, u64), [u64; 3]> = positions
+        .iter()
+        .map(|p| {
+            (
+                (p.vehicle.clone(), p.t_ns, p.seq),
+                p.point().map(f64::to_bits),
+            )
+        })
+        .collect();
+    assert_eq!(have.len(), positions.len(), "a position was written twice");
+    assert_eq!(have, want);
+
+    // Every prediction has its window, and every window its prediction.
+    let windows: Vec<Window> = read_table(out.path()).unwrap();
+    let predictions: Vec<Prediction> = read_table(out.path()).unwrap();
+    assert!(windows.len() > 1000, "only {} windows", windows.len());
+    assert_eq!(predictions.len(), windows.len());
+    let wkeys: std::collections::HashSet<_> = windows
+        .iter()
+        .map(|w| (&w.vehicle, w.seq, w.t_last_ns))
+        .collect();
+    for pr in &predictions {
+        assert!(
+            wkeys.contains(&(&pr.vehicle, pr.window_seq, pr.t_last_ns)),
+            "orphan prediction {pr:?}"
+        );
+        assert_eq!(pr.model, "cv");
+    }
+
+    // The report's numbers equal an independent recomputation from the raw flights.
+    let report = compute(out.path(), 3).unwrap();
+    assert_eq!(report.models.len(), 1);
+    let cv = &report.models[0];
+    let raw: HashMap<&str, Vec<(i64, [f64; 3])>> = flights
+        .flights
+        .iter()
+        .map(|f| {
+            (
+                f.id.as_str(),
+                f.samples
+                    .iter()
+                    .map(|(t, p)| (secs_to_ns(*t), *p))
+                    .collect(),
+            )
+        })
+        .collect();
+    let mut errors = vec![Vec::new(); HORIZON];
+    let mut incomplete = 0;
+    for pr in &predictions {
+        let dt = secs_to_ns(pr.dt);
+        let fut: Option<Vec<[f64; 3]>> = (1..=HORIZON as i64)
+            .map(|k| {
+                truth_at(
+                    &raw[pr.vehicle.as_str()],
+                    pr.t_last_ns + k * dt,
+                    secs_to_ns(0.5),
+                )
+            })
+            .collect();
+        match fut {
+            None => incomplete += 1,
+            Some(f) => {
+                for k in 0..HORIZON {
+                    errors[k].push(touchdown::stats::dist(&pr.points[k], &f[k]));
+                }
+            }
+        }
+    }
+    assert!(incomplete > 0, "the ends of flights have no future");
+    assert_eq!(cv.incomplete, incomplete);
+    assert_eq!(cv.evaluated, predictions.len() - incomplete);
+    assert_eq!(cv.orphan, 0);
+    for k in 0..HORIZON {
+        let m = touchdown::stats::MeanStd::of(&errors[k]);
+        assert!(
+            (m.mean - cv.per_point[k].mean).abs() < 1e-12,
+            "point {k}: {} vs {}",
+            m.mean,
+            cv.per_point[k].mean
+        );
+        assert!((m.std - cv.per_point[k].std).abs() < 1e-12);
+    }
+    // And constant velocity is worse further ahead, as it must be on curved tracks.
+    assert!(cv.per_point[9].mean > cv.per_point[0].mean);
+}
+
+#[test]
+fn simulated_traffic_flows_through_the_same_stages() {
+    let out = tempfile::tempdir().unwrap();
+    let text = format!(
+        r#"
+site = "sim"
+[bus]
+listen = []
+[[sources]]
+id = "sim"
+type = "simulate"
+output = "position"
+kind = "vertical"
+vehicles = 3
+count = 9
+rate = 0
+seed = 42
+[[stages]]
+id = "window"
+type = "window"
+input = "position"
+output = "window"
+dt = 1.0
+max_gap = 1.5
+[[stages]]
+id = "cv"
+type = "cv"
+input = "window"
+output = "prediction/cv"
+[[sinks]]
+id = "parquet"
+type = "parquet"
+inputs = ["position", "window", "prediction/cv"]
+dir = "{}"
+"#,
+        out.path().display()
+    );
+    let p =
+        touchdown::pipeline::Pipeline::parse(&text, std::path::Path::new("sim.toml"), &[]).unwrap();
+    touchdown::runtime::run(&p, None).unwrap();
+    let positions: Vec<Position> = read_table(out.path()).unwrap();
+    let windows: Vec<Window> = read_table(out.path()).unwrap();
+    // 9 flights of 20 ticks; 11 windows each (ending at steps 9..19).
+    assert_eq!(positions.len(), 9 * 20);
+    assert_eq!(windows.len(), 9 * 11);
+    // The window ending at step 9 of a flight is the paper's observed half.
+    let vehicles: std::collections::BTreeSet<_> =
+        positions.iter().map(|p| p.vehicle.clone()).collect();
+    assert_eq!(vehicles.len(), 9);
+    let report = compute(out.path(), 0).unwrap();
+    assert_eq!(report.models[0].evaluated, 9); // only the step-9 windows have 10 future ticks
+}

@@ -1,0 +1,70 @@
+//! Components as separate processes over zenoh TCP on 127.0.0.1 give the same predictions as
+//! the same pipeline in one process.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use common::{Guard, bin, free_port, root};
+use touchdown::msg::{Position, Prediction};
+use touchdown::report::read_table;
+
+type Key = (String, u64, i64);
+
+fn predictions(dir: &std::path::Path) -> BTreeMap<Key, Prediction> {
+    let rows: Vec<Prediction> = read_table(dir).unwrap();
+    let n = rows.len();
+    let map: BTreeMap<Key, Prediction> = rows
+        .into_iter()
+        .map(|p| ((p.vehicle.clone(), p.window_seq, p.t_last_ns), p))
+        .collect();
+    assert_eq!(map.len(), n, "duplicate predictions");
+    map
+}
+
+#[test]
+fn stages_in_separate_processes_predict_exactly_what_one_process_does() {
+    let one = tempfile::tempdir().unwrap();
+    touchdown::runtime::run(&common::demo(one.path(), &[]), None).unwrap();
+
+    let many = tempfile::tempdir().unwrap();
+    let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
+    let site = format!("mp{}", ports[0]);
+    // Start consumers first, producers last, each connected to every process started before it;
+    // the liveliness handshake makes the order irrelevant, so it is reversed for one of them.
+    let order = ["parquet", "cv", "window", "replay"];
+    let mut procs = Vec::new();
+    for (i, id) in order.iter().enumerate() {
+        let mut cmd = Command::new(bin());
+        cmd.args(["stage", id, "--pipeline", "pipelines/demo.toml"])
+            .args(["--listen", &format!("tcp/127.0.0.1:{}", ports[i])])
+            .args(["--set", &format!("site=\"{site}\"")])
+            .args([
+                "--set",
+                &format!("parquet.dir=\"{}\"", many.path().display()),
+            ])
+            .current_dir(root())
+            .stdout(Stdio::null());
+        for p in &ports[..i] {
+            cmd.args(["--connect", &format!("tcp/127.0.0.1:{p}")]);
+        }
+        procs.push((id, Guard::spawn(&mut cmd)));
+    }
+    for (id, p) in procs.iter_mut().rev() {
+        let st = p.wait(Duration::from_secs(120));
+        assert!(st.success(), "stage {id} exited with {st}");
+    }
+
+    let a = predictions(one.path());
+    let b = predictions(many.path());
+    assert!(a.len() > 1000);
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, pa) in &a {
+        assert_eq!(pa.points, b[k].points, "prediction {k:?} differs");
+    }
+    let pa: Vec<Position> = read_table(one.path()).unwrap();
+    let pb: Vec<Position> = read_table(many.path()).unwrap();
+    assert_eq!(pa.len(), pb.len());
+}
