@@ -53,7 +53,9 @@ pub fn split(t: &Trajectory) -> ([Point; HORIZON], [Point; HORIZON]) {
 }
 
 pub fn evaluate(trajs: &[Trajectory], model: &dyn Predictor) -> ModelEval {
-    let mut errors = vec![Vec::with_capacity(trajs.len()); HORIZON];
+    let mut errors: Vec<Vec<f64>> = (0..HORIZON)
+        .map(|_| Vec::with_capacity(trajs.len()))
+        .collect();
     let mut ade = Vec::with_capacity(trajs.len());
     for t in trajs {
         let (obs, fut) = split(t);

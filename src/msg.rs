@@ -203,6 +203,80 @@ mod tests {
         assert!(e.contains("'/'") && e.contains("a/b"), "{e}");
     }
 
+    /// The fields a message serialises to are those its wire schema lists.
+    fn check_schema<M: Message>(m: &M) {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(format!("schemas/wire/{}.schema.json", M::SCHEMA));
+        let schema: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(schema["$id"], M::SCHEMA);
+        let props: std::collections::BTreeSet<&str> = schema["properties"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(|k| k.as_str())
+            .collect();
+        let required: std::collections::BTreeSet<&str> = schema["required"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap())
+            .collect();
+        let v = serde_json::to_value(m).unwrap();
+        let have: std::collections::BTreeSet<&str> =
+            v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        assert!(
+            have.is_subset(&props),
+            "{}: fields {have:?} not all in {props:?}",
+            M::SCHEMA
+        );
+        assert!(
+            required.is_subset(&have),
+            "{}: required {required:?} not all in {have:?}",
+            M::SCHEMA
+        );
+    }
+
+    #[test]
+    fn wire_schemas_describe_the_messages() {
+        let w = Window {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "f".into(),
+            dt: 0.1,
+            max_gap: 0.5,
+            points: [[0.0; 3]; HORIZON],
+            t_last_ns: 0,
+            seq: 0,
+            created_ns: 0,
+        };
+        check_schema(&w);
+        let p = Prediction {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "f".into(),
+            model: "cv".into(),
+            model_version: "1".into(),
+            window_seq: 0,
+            t_last_ns: 0,
+            dt: 0.1,
+            points: [[0.0; 3]; HORIZON],
+            samples: Some(vec![[[0.0; 3]; HORIZON]]),
+            cov: Some(vec![[0.0; 9]; HORIZON]),
+            window_created_ns: 0,
+            predicted_ns: 0,
+        };
+        check_schema(&p);
+        check_schema(&Prediction {
+            samples: None,
+            cov: None,
+            ..p
+        });
+        check_schema(&EndOfStream {
+            producer: "x".into(),
+        });
+    }
+
     #[test]
     fn position_round_trips_and_rejects_unknown_fields() {
         let p = Position {
@@ -217,6 +291,7 @@ mod tests {
             y: -1e-300,
             z: 12345.678901234567,
         };
+        check_schema(&p);
         let back = Position::decode(&p.encode()).unwrap();
         assert_eq!(back, p);
         let err = Position::decode(br#"{"site":"s"}"#)

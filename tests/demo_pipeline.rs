@@ -108,8 +108,8 @@ fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_giv
         match fut {
             None => incomplete += 1,
             Some(f) => {
-                for k in 0..HORIZON {
-                    errors[k].push(touchdown::stats::dist(&pr.points[k], &f[k]));
+                for ((errs, p), t) in errors.iter_mut().zip(&pr.points).zip(&f) {
+                    errs.push(touchdown::stats::dist(p, t));
                 }
             }
         }
@@ -118,15 +118,15 @@ fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_giv
     assert_eq!(cv.incomplete, incomplete);
     assert_eq!(cv.evaluated, predictions.len() - incomplete);
     assert_eq!(cv.orphan, 0);
-    for k in 0..HORIZON {
-        let m = touchdown::stats::MeanStd::of(&errors[k]);
+    for (k, (errs, have)) in errors.iter().zip(&cv.per_point).enumerate() {
+        let m = touchdown::stats::MeanStd::of(errs);
         assert!(
-            (m.mean - cv.per_point[k].mean).abs() < 1e-12,
+            (m.mean - have.mean).abs() < 1e-12,
             "point {k}: {} vs {}",
             m.mean,
-            cv.per_point[k].mean
+            have.mean
         );
-        assert!((m.std - cv.per_point[k].std).abs() < 1e-12);
+        assert!((m.std - have.std).abs() < 1e-12);
     }
     // And constant velocity is worse further ahead, as it must be on curved tracks.
     assert!(cv.per_point[9].mean > cv.per_point[0].mean);
@@ -183,4 +183,19 @@ dir = "{}"
     assert_eq!(vehicles.len(), 9);
     let report = compute(out.path(), 0).unwrap();
     assert_eq!(report.models[0].evaluated, 9); // only the step-9 windows have 10 future ticks
+}
+
+#[test]
+fn every_shipped_pipeline_file_checks() {
+    let mut n = 0;
+    for e in std::fs::read_dir(common::root().join("pipelines")).unwrap() {
+        let path = e.unwrap().path();
+        if path.extension().is_some_and(|x| x == "toml") {
+            let p = touchdown::pipeline::Pipeline::load(&path, &[])
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert!(!p.components.is_empty());
+            n += 1;
+        }
+    }
+    assert!(n >= 3);
 }

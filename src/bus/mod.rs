@@ -88,7 +88,7 @@ impl BusConfig {
         if self.mode == Mode::Client && self.connect.is_empty() {
             out.push("mode = \"client\" needs at least one connect endpoint".into());
         }
-        if !(self.startup_timeout > 0.0) {
+        if self.startup_timeout.is_nan() || self.startup_timeout <= 0.0 {
             out.push(format!(
                 "startup_timeout = {} must be > 0",
                 self.startup_timeout

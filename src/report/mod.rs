@@ -190,8 +190,8 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, ReportError> {
             continue;
         };
         m.evaluated += 1;
-        for k in 0..HORIZON {
-            m.errors[k].push(dist(&pr.points[k], &future[k]));
+        for ((errs, p), f) in m.errors.iter_mut().zip(&pr.points).zip(&future) {
+            errs.push(dist(p, f));
         }
         // Examples: the first windows (by vehicle, seq) that some model predicted, every model on them.
         let ek = (pr.vehicle.clone(), pr.window_seq, pr.t_last_ns);

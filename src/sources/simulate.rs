@@ -135,21 +135,20 @@ impl Flight {
             Kind::Vertical if self.ticks <= 9 => ([0.0, 0.0, self.z_start], 11.0 - t),
             _ => ([0.0, 0.0, 0.0], 21.0 - t),
         };
-        let mut v = [0.0; 3];
-        for k in 0..3 {
-            v[k] = (goal[k] - self.pos[k]) / denom + rng.random_range(-7.5..=7.5);
-        }
-        for k in 0..2 {
+        // Noise drawn per axis in x, y, z order (the seed fixes the traffic).
+        let mut v: Point =
+            std::array::from_fn(|k| (goal[k] - self.pos[k]) / denom + rng.random_range(-7.5..=7.5));
+        for (vk, sign) in v.iter_mut().zip(self.sign) {
             // One-sided clip toward the goal, the side fixed by the start quadrant.
-            v[k] = if self.sign[k] > 0.0 {
-                v[k].max(-22.0)
+            *vk = if sign > 0.0 {
+                vk.max(-22.0)
             } else {
-                v[k].min(22.0)
+                vk.min(22.0)
             };
         }
         v[2] = v[2].max(-9.0);
-        for k in 0..3 {
-            self.pos[k] += v[k];
+        for (p, vk) in self.pos.iter_mut().zip(v) {
+            *p += vk;
         }
         self.pos[2] = self.pos[2].max(0.0);
         self.pos
@@ -244,7 +243,7 @@ mod tests {
             for s in 1..20 {
                 let t = (s + 1) as f64; // window step s is the position after tick s + 1
                 let (goal, denom) = match kind {
-                    Kind::Vertical if s + 1 <= 9 => ([0.0, 0.0, f64::NAN], 11.0 - t),
+                    Kind::Vertical if s < 9 => ([0.0, 0.0, f64::NAN], 11.0 - t),
                     _ => ([0.0, 0.0, 0.0], 21.0 - t),
                 };
                 // Only x and y unclipped transitions can be checked without the start z.
@@ -284,8 +283,9 @@ mod tests {
                     assert!(last[2] >= 0.0);
                 }
                 assert_eq!(f.ticks, TICKS);
-                // The last tick aims at the goal: only noise and the speed clip are left.
-                assert!(last[0].abs() < 60.0 && last[1].abs() < 60.0, "{last:?}");
+                // The last tick aims at the goal; the speed clip (22 a tick) can leave linear
+                // flights, which start up to 500 away, short of it.
+                assert!(last[0].abs() < 100.0 && last[1].abs() < 100.0, "{last:?}");
                 assert!(first[0].signum() == f.sign[0] && first[1].signum() == f.sign[1]);
             }
         }

@@ -117,9 +117,9 @@ mod tests {
         let obs: [Point; HORIZON] =
             std::array::from_fn(|i| [i as f64, 0.5 * (i * i) as f64, -(i as f64)]);
         let p = predict(&obs, 1);
-        // Last displacement is (1, 4.5, -1).
-        assert_eq!(p[0], [10.0, 45.0, -10.0]);
-        assert_eq!(p[9], [19.0, 40.5 + 45.0, -19.0]);
+        // Last displacement is (1, 40.5 - 32 = 8.5, -1).
+        assert_eq!(p[0], [10.0, 49.0, -10.0]);
+        assert_eq!(p[9], [19.0, 40.5 + 85.0, -19.0]);
         let p3 = predict(&obs, 3);
         // Mean over the last 3 steps: ((9-6), (40.5-18)/3 = 7.5, -1).
         assert_eq!(p3[0], [10.0, 48.0, -10.0]);

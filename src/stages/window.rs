@@ -37,6 +37,9 @@ pub struct WindowConfig {
     /// Most vehicles tracked at once.
     #[serde(default = "default_max_vehicles")]
     pub max_vehicles: usize,
+    /// Vehicles to accept (exact ids, or prefixes ending in `*`); empty accepts every vehicle.
+    #[serde(default)]
+    pub allow: Vec<String>,
 }
 
 fn default_stride() -> u32 {
@@ -61,17 +64,22 @@ impl WindowConfig {
         if self.stride == 0 {
             out.push("stride must be >= 1".into());
         }
-        if !(self.max_gap >= self.dt) {
+        if self.max_gap.is_nan() || self.max_gap < self.dt {
             out.push(format!(
                 "max_gap = {} must be >= dt = {}",
                 self.max_gap, self.dt
             ));
         }
-        if !(self.evict_after > 0.0) {
+        if self.evict_after.is_nan() || self.evict_after <= 0.0 {
             out.push(format!("evict_after = {} must be > 0", self.evict_after));
         }
         if self.max_vehicles == 0 {
             out.push("max_vehicles must be >= 1".into());
+        }
+        for a in &self.allow {
+            if let Err(e) = validate_id("vehicle", a.strip_suffix('*').unwrap_or(a)) {
+                out.push(format!("allow: {e}"));
+            }
         }
         out
     }
@@ -124,6 +132,14 @@ impl Windower {
         self.tracks.len()
     }
 
+    fn allowed(&self, vehicle: &str) -> bool {
+        self.cfg.allow.is_empty()
+            || self.cfg.allow.iter().any(|a| match a.strip_suffix('*') {
+                Some(prefix) => vehicle.starts_with(prefix),
+                None => a == vehicle,
+            })
+    }
+
     /// Forgets vehicles silent for longer than `evict_after`, at most once a second.
     fn sweep(&mut self, now: Instant) {
         if self
@@ -152,6 +168,12 @@ impl Windower {
             return Err(Dropped {
                 reason: "invalid_vehicle",
                 detail: e.to_string(),
+            });
+        }
+        if !self.allowed(&pos.vehicle) {
+            return Err(Dropped {
+                reason: "unknown_vehicle",
+                detail: format!("vehicle {} not in allow", pos.vehicle),
             });
         }
         if !self.tracks.contains_key(&pos.vehicle) {
@@ -278,6 +300,7 @@ mod tests {
             max_gap: 0.5,
             evict_after: 10.0,
             max_vehicles: 2,
+            allow: Vec::new(),
         }
     }
 
@@ -316,6 +339,20 @@ mod tests {
         }
         assert_eq!(got[11].seq, 11);
         assert_eq!(got[11].t_last_ns, 2_000_000_000);
+    }
+
+    #[test]
+    fn vehicles_outside_the_allow_list_are_dropped() {
+        let mut w = Windower::new(WindowConfig {
+            allow: vec!["uas-1".into(), "sim-*".into()],
+            ..cfg(1)
+        });
+        let now = Instant::now();
+        w.push(&pos("uas-1", 0.0, 0.0), now).unwrap();
+        w.push(&pos("sim-linear-4", 0.0, 0.0), now).unwrap();
+        let d = w.push(&pos("uas-2", 0.0, 0.0), now).unwrap_err();
+        assert_eq!(d.reason, "unknown_vehicle");
+        assert!(d.detail.contains("uas-2"));
     }
 
     #[test]
