@@ -86,8 +86,16 @@ pub enum Command {
         /// Steps the constant-velocity velocity is averaged over.
         #[arg(long, default_value_t = 1)]
         cv_history: usize,
+        /// GMR model file, for --model gmr.
+        #[arg(long)]
+        gmr_model: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "markdown")]
         format: Format,
+    },
+    /// Fit models.
+    Fit {
+        #[command(subcommand)]
+        what: FitCommand,
     },
     /// Benchmarks.
     Bench {
@@ -104,6 +112,67 @@ pub enum Command {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum EvalModel {
     Cv,
+    Gmr,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ConventionArg {
+    Absolute,
+    Relative,
+    /// Fit both and keep the better on validation.
+    Both,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum FitCommand {
+    /// Gaussian Mixture Regression by EM (full covariances, k-means++ start, restarts).
+    Gmr {
+        /// Window files (traj_id,step,x,y,z) or raw flight logs (flight_id,t,x,y,z; CSV or
+        /// Parquet), not mixed. Repeatable.
+        #[arg(long = "data", required = true)]
+        data: Vec<PathBuf>,
+        /// For window files: windows_index.csv, to label windows by their raw flight.
+        #[arg(long)]
+        index: Option<PathBuf>,
+        /// Seconds per step. Required for raw flights (resampled at it, as the window stage
+        /// does); for window files, the step they were sampled at, if they were.
+        #[arg(long)]
+        dt: Option<f64>,
+        /// The window stage's max_gap, for raw flights.
+        #[arg(long, default_value_t = 0.5)]
+        max_gap: f64,
+        /// For raw flights: keep every N-th trajectory of a flight (neighbours are near-duplicates).
+        #[arg(long, default_value_t = 1)]
+        stride: usize,
+        /// Raw flights to leave out (e.g. the demo's), comma-separated.
+        #[arg(long, value_delimiter = ',')]
+        exclude_flights: Vec<String>,
+        /// Number of components, or `auto` to choose on validation flights.
+        #[arg(long, default_value = "auto")]
+        components: String,
+        #[arg(long, value_enum, default_value = "both")]
+        convention: ConventionArg,
+        #[arg(long, default_value_t = 3)]
+        restarts: usize,
+        #[arg(long, default_value_t = 300)]
+        max_iter: usize,
+        /// Covariance regularisation, added to the diagonal in standardised units.
+        #[arg(long, default_value_t = 1e-4)]
+        reg: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Share of flights held out for validation.
+        #[arg(long, default_value_t = 0.2)]
+        val_fraction: f64,
+        #[arg(long, default_value = "site-enu")]
+        frame: String,
+        /// Output directory; the model is written to DIR/gmr.json.
+        #[arg(long)]
+        out: PathBuf,
+        /// Model name (default: the output directory's name).
+        #[arg(long)]
+        name: Option<String>,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -118,6 +187,23 @@ pub enum BenchCommand {
         out: PathBuf,
         #[command(flatten)]
         args: PipelineArgs,
+    },
+    /// GMR prediction time per window, one at a time and in batches, beside the Python `gmr`
+    /// package on the same model and windows.
+    Gmr {
+        #[arg(long)]
+        model: PathBuf,
+        /// Window file whose observed halves are the inputs.
+        #[arg(long)]
+        data: PathBuf,
+        /// Batch sizes.
+        #[arg(long, value_delimiter = ',', default_value = "1,64,1024")]
+        batch: Vec<usize>,
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Python with the `gmr` package, to measure it side by side (skipped if not given).
+        #[arg(long)]
+        python: Option<PathBuf>,
     },
 }
 

@@ -261,6 +261,14 @@ pub type Trajectory = [Point; WINDOW_POINTS];
 /// Reads a window file (`traj_id,step,x,y,z`). Strict: offline evaluation data with a hole is
 /// an error naming the trajectory, not a silent skip.
 pub fn read_windows(path: &Path) -> Result<Vec<Trajectory>, DataError> {
+    Ok(read_windows_with_ids(path)?
+        .into_iter()
+        .map(|(_, t)| t)
+        .collect())
+}
+
+/// Like [`read_windows`], with each trajectory's `traj_id`, in id order.
+pub fn read_windows_with_ids(path: &Path) -> Result<Vec<(u64, Trajectory)>, DataError> {
     let mut rdr = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_path(path)
@@ -305,7 +313,7 @@ pub fn read_windows(path: &Path) -> Result<Vec<Trajectory>, DataError> {
                 out[k] =
                     p.ok_or_else(|| file_err(path, format!("trajectory {id} misses step {k}")))?;
             }
-            Ok(out)
+            Ok((id, out))
         })
         .collect()
 }

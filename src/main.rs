@@ -10,6 +10,8 @@ use clap::Parser;
 use tracing_subscriber::EnvFilter;
 
 use cli::{BenchCommand, Cli, Command, EvalModel, FlightsCommand, PipelineArgs};
+
+mod commands;
 use touchdown::pipeline::{Override, Pipeline};
 use touchdown::runtime::ComponentReport;
 
@@ -133,23 +135,41 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Fit { what } => commands::fit(what),
+        Command::Bench {
+            what:
+                BenchCommand::Gmr {
+                    model,
+                    data,
+                    batch,
+                    repeat,
+                    python,
+                },
+        } => commands::bench_gmr(&model, &data, &batch, repeat, python.as_deref()),
         Command::Eval {
             data,
             models,
             cv_history,
+            gmr_model,
             format,
         } => {
             if !(1..10).contains(&cv_history) {
                 bail!("--cv-history must be in 1..=9");
             }
-            let predictors: Vec<Box<dyn touchdown::eval::Predictor>> = models
-                .iter()
-                .map(|m| match m {
-                    EvalModel::Cv => Box::new(touchdown::eval::Cv {
+            let mut predictors: Vec<Box<dyn touchdown::eval::Predictor>> = Vec::new();
+            for m in &models {
+                match m {
+                    EvalModel::Cv => predictors.push(Box::new(touchdown::eval::Cv {
                         history: cv_history,
-                    }) as Box<dyn touchdown::eval::Predictor>,
-                })
-                .collect();
+                    })),
+                    EvalModel::Gmr => {
+                        let path = gmr_model
+                            .as_deref()
+                            .context("--model gmr needs --gmr-model FILE")?;
+                        predictors.push(Box::new(touchdown::gmr::model::GmrModel::load(path)?));
+                    }
+                }
+            }
             for path in &data {
                 let (n, evals) = touchdown::eval::evaluate_file(path, &predictors)?;
                 match format {

@@ -3,6 +3,7 @@
 //! One file per stage `type`; this registry maps the name to its config and builder.
 
 pub mod cv;
+pub mod gmr;
 pub mod window;
 
 use crate::bus::Topic;
@@ -13,10 +14,11 @@ use crate::pipeline::{BuildCx, CheckCx};
 pub enum StageConfig {
     Window(window::WindowConfig),
     Cv(cv::CvConfig),
+    Gmr(gmr::GmrConfig),
 }
 
 impl StageConfig {
-    pub const TYPES: &'static [&'static str] = &["window", "cv"];
+    pub const TYPES: &'static [&'static str] = &["window", "cv", "gmr"];
 
     pub fn parse(type_name: &str, t: toml::Table) -> Result<Self, String> {
         let v = toml::Value::Table(t);
@@ -24,6 +26,7 @@ impl StageConfig {
         match type_name {
             "window" => v.try_into().map(Self::Window).map_err(e),
             "cv" => v.try_into().map(Self::Cv).map_err(e),
+            "gmr" => v.try_into().map(Self::Gmr).map_err(e),
             other => Err(format!(
                 "unknown stage type {other:?} (known: {:?})",
                 Self::TYPES
@@ -31,10 +34,11 @@ impl StageConfig {
         }
     }
 
-    pub fn problems(&self, _cx: &CheckCx) -> Vec<String> {
+    pub fn problems(&self, cx: &CheckCx) -> Vec<String> {
         match self {
             Self::Window(c) => c.problems(),
             Self::Cv(c) => c.problems(),
+            Self::Gmr(c) => c.problems(cx),
         }
     }
 
@@ -42,7 +46,7 @@ impl StageConfig {
     pub fn accepts(&self, t: &Topic) -> bool {
         match self {
             Self::Window(_) => *t == Topic::Position,
-            Self::Cv(_) => *t == Topic::Window,
+            Self::Cv(_) | Self::Gmr(_) => *t == Topic::Window,
         }
     }
 
@@ -50,7 +54,7 @@ impl StageConfig {
     pub fn emits(&self, t: &Topic) -> bool {
         match self {
             Self::Window(_) => *t == Topic::Window,
-            Self::Cv(_) => matches!(t, Topic::Prediction { .. }),
+            Self::Cv(_) | Self::Gmr(_) => matches!(t, Topic::Prediction { .. }),
         }
     }
 
@@ -58,6 +62,7 @@ impl StageConfig {
         Ok(match self {
             Self::Window(c) => Box::new(c.build(cx)?),
             Self::Cv(c) => Box::new(c.build(cx)?),
+            Self::Gmr(c) => Box::new(c.build(cx)?),
         })
     }
 }

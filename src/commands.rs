@@ -1,0 +1,273 @@
+//! The bigger subcommands' glue: argument checks, data loading, progress, printing.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::cli::{ConventionArg, FitCommand};
+use touchdown::dataset::{self, Labelled};
+use touchdown::eval::split;
+use touchdown::gmr::fit::FitConfig;
+use touchdown::gmr::model::{Convention, GmrModel};
+use touchdown::gmr::train::{Components, TrainConfig, train};
+
+/// Is this a window file (`traj_id,…`) rather than a flight log?
+fn is_window_file(path: &Path) -> Result<bool> {
+    if path.extension().is_some_and(|e| e == "parquet") {
+        return Ok(false);
+    }
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(text
+        .lines()
+        .next()
+        .is_some_and(|l| l.trim_start().starts_with("traj_id")))
+}
+
+pub fn fit(cmd: FitCommand) -> Result<()> {
+    let FitCommand::Gmr {
+        data,
+        index,
+        dt,
+        max_gap,
+        stride,
+        exclude_flights,
+        components,
+        convention,
+        restarts,
+        max_iter,
+        reg,
+        seed,
+        val_fraction,
+        frame,
+        out,
+        name,
+    } = cmd;
+    if !(0.0..1.0).contains(&val_fraction) || val_fraction == 0.0 {
+        bail!("--val-fraction must be in (0, 1)");
+    }
+    let kinds: Vec<bool> = data
+        .iter()
+        .map(|p| is_window_file(p))
+        .collect::<Result<_>>()?;
+    let windows = kinds.iter().all(|k| *k);
+    if !windows && kinds.iter().any(|k| *k) {
+        bail!("--data mixes window files and flight logs");
+    }
+    let items: Vec<Labelled> = if windows {
+        let mut v = Vec::new();
+        for p in &data {
+            v.extend(dataset::from_window_file(p, index.as_deref())?);
+        }
+        v
+    } else {
+        let Some(dt) = dt else {
+            bail!("raw flight logs need --dt (the window stage's)")
+        };
+        let paths: Vec<&Path> = data.iter().map(PathBuf::as_path).collect();
+        let all = dataset::from_flights(&paths, dt, max_gap, &exclude_flights)?;
+        // Every stride-th of each flight; from_flights yields each flight's trajectories together.
+        let mut seen: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
+        all.into_iter()
+            .filter(|l| {
+                let n = seen.entry(l.flight.clone()).or_insert(0);
+                *n += 1;
+                (*n - 1) % stride.max(1) == 0
+            })
+            .collect()
+    };
+    if items.is_empty() {
+        bail!("no trajectories in {data:?}");
+    }
+    let (train_set, val_set, val_flights) = dataset::split_by_flight(items, val_fraction, seed);
+    let flights = |s: &[Labelled]| {
+        s.iter()
+            .map(|l| &l.flight)
+            .collect::<std::collections::BTreeSet<_>>()
+            .len()
+    };
+    eprintln!(
+        "{} training trajectories from {} flights, {} validation from {} flights",
+        train_set.len(),
+        flights(&train_set),
+        val_set.len(),
+        val_flights.len()
+    );
+    let comps = if components == "auto" {
+        let max = (train_set.len() / 100).clamp(1, 16);
+        Components::Auto(
+            [1, 2, 3, 4, 6, 8, 12, 16]
+                .into_iter()
+                .filter(|k| *k <= max)
+                .collect(),
+        )
+    } else {
+        Components::Fixed(
+            components
+                .parse()
+                .context("--components must be a number or auto")?,
+        )
+    };
+    let conventions = match convention {
+        ConventionArg::Absolute => vec![Convention::Absolute],
+        ConventionArg::Relative => vec![Convention::Relative],
+        ConventionArg::Both => vec![Convention::Absolute, Convention::Relative],
+    };
+    let name = name.unwrap_or_else(|| {
+        out.file_name()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or("gmr".into())
+    });
+    let split = if windows {
+        match &index {
+            Some(_) => format!(
+                "by source flight (windows_index.csv), {val_fraction} of flights held out, seed {seed}"
+            ),
+            None => {
+                format!("by trajectory (each its own flight), {val_fraction} held out, seed {seed}")
+            }
+        }
+    } else {
+        format!(
+            "by flight, {val_fraction} of flights held out, seed {seed}; excluded: {exclude_flights:?}"
+        )
+    };
+    let cfg = TrainConfig {
+        name: name.clone(),
+        components: comps,
+        conventions,
+        fit: FitConfig {
+            components: 0,
+            restarts,
+            max_iter,
+            tol: 1e-6,
+            reg,
+            seed,
+        },
+        dt,
+        frame,
+        data: data.iter().map(|p| p.display().to_string()).collect(),
+        split,
+        val_flights,
+    };
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}")
+            .unwrap_or(ProgressStyle::default_spinner()),
+    );
+    let t = Instant::now();
+    let (file, tried) = train(&train_set, &val_set, &cfg, &mut |label, r, it, ll| {
+        bar.set_message(format!(
+            "{label} restart {r} iteration {it} log-likelihood {ll:.4}"
+        ));
+        bar.tick();
+    })?;
+    bar.finish_and_clear();
+    eprintln!("| convention | components | val ADE | val log-lik | fit s |\n|---|---|---|---|---|");
+    for c in &tried {
+        eprintln!(
+            "| {:?} | {} | {:.4} | {:.2} | {:.1} |",
+            c.convention, c.components, c.val_ade, c.val_log_likelihood, c.seconds
+        );
+    }
+    let path = out.join("gmr.json");
+    file.save(&path)?;
+    println!(
+        "wrote {} ({:?}, {} components, val ADE {:.4}, CV {:.4}) in {:.1} s",
+        path.display(),
+        file.convention,
+        file.components,
+        file.val_ade.iter().sum::<f64>() / file.val_ade.len() as f64,
+        file.val_ade_cv.iter().sum::<f64>() / file.val_ade_cv.len() as f64,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+pub fn bench_gmr(
+    model_path: &Path,
+    data: &Path,
+    batches: &[usize],
+    repeat: usize,
+    python: Option<&Path>,
+) -> Result<()> {
+    let model = GmrModel::load(model_path)?;
+    let trajs = touchdown::data::read_windows(data)?;
+    let obs: Vec<_> = trajs.iter().map(|t| split(t).0).collect();
+    if obs.is_empty() || repeat == 0 {
+        bail!("need windows and --repeat >= 1");
+    }
+    let mut rows = Vec::new();
+    for &b in batches {
+        if b == 0 {
+            bail!("batch sizes must be >= 1");
+        }
+        // Enough windows for a measurable run, cycling through the file.
+        let n = (b * (2048 / b).max(1)).max(b);
+        let inputs: Vec<_> = (0..n).map(|i| obs[i % obs.len()]).collect();
+        let mut per_window = Vec::new();
+        for _ in 0..repeat {
+            let t = Instant::now();
+            if b == 1 {
+                for o in &inputs {
+                    std::hint::black_box(model.predict(o));
+                }
+            } else {
+                for chunk in inputs.chunks(b) {
+                    std::hint::black_box(model.predict_batch(chunk));
+                }
+            }
+            per_window.push(t.elapsed().as_secs_f64() / n as f64);
+        }
+        rows.push((b, median(per_window)));
+    }
+    let py: Option<serde_json::Value> = match python {
+        None => None,
+        Some(py) => {
+            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/gmr_bench.py");
+            let b: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
+            let out = std::process::Command::new(py)
+                .arg(&script)
+                .arg(model_path)
+                .arg(data)
+                .args(["--batch", &b.join(","), "--repeat", &repeat.to_string()])
+                .output()
+                .with_context(|| format!("running {}", script.display()))?;
+            if !out.status.success() {
+                bail!(
+                    "{} failed: {}",
+                    script.display(),
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            Some(serde_json::from_slice(&out.stdout)?)
+        }
+    };
+    println!(
+        "GMR predict, {} ({} components, {:?}), median of {repeat} runs, per window:\n",
+        model_path.display(),
+        model.file.components,
+        model.file.convention
+    );
+    println!("| batch | touchdown (Rust) | Python gmr 2.0.3 | ratio |\n|---|---|---|---|");
+    for (b, rust) in rows {
+        let p = py.as_ref().and_then(|v| v[b.to_string()].as_f64());
+        match p {
+            Some(p) => println!(
+                "| {b} | {:.2} µs | {:.2} µs | {:.0}x |",
+                rust * 1e6,
+                p * 1e6,
+                p / rust
+            ),
+            None => println!("| {b} | {:.2} µs | – | – |", rust * 1e6),
+        }
+    }
+    Ok(())
+}
