@@ -156,9 +156,10 @@ pub enum FitCommand {
         restarts: usize,
         #[arg(long, default_value_t = 300)]
         max_iter: usize,
-        /// Covariance regularisation, added to the diagonal in standardised units.
-        #[arg(long, default_value_t = 1e-4)]
-        reg: f64,
+        /// Covariance regularisation added to the diagonal in standardised units; comma-separated
+        /// values are all tried and the best on validation kept.
+        #[arg(long, value_delimiter = ',', default_value = "1e-4,1e-3,1e-2,1e-1")]
+        reg: Vec<f64>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Share of flights held out for validation.

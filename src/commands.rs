@@ -45,6 +45,9 @@ pub fn fit(cmd: FitCommand) -> Result<()> {
         out,
         name,
     } = cmd;
+    if reg.is_empty() || reg.iter().any(|r| !(r.is_finite() && *r >= 0.0)) {
+        bail!("--reg values must be finite and >= 0");
+    }
     if !(0.0..1.0).contains(&val_fraction) || val_fraction == 0.0 {
         bail!("--val-fraction must be in (0, 1)");
     }
@@ -143,9 +146,10 @@ pub fn fit(cmd: FitCommand) -> Result<()> {
             restarts,
             max_iter,
             tol: 1e-6,
-            reg,
+            reg: reg.first().copied().unwrap_or(1e-4),
             seed,
         },
+        regs: reg.clone(),
         dt,
         frame,
         data: data.iter().map(|p| p.display().to_string()).collect(),
@@ -165,11 +169,13 @@ pub fn fit(cmd: FitCommand) -> Result<()> {
         bar.tick();
     })?;
     bar.finish_and_clear();
-    eprintln!("| convention | components | val ADE | val log-lik | fit s |\n|---|---|---|---|---|");
+    eprintln!(
+        "| convention | components | reg | val ADE | val log-lik | fit s |\n|---|---|---|---|---|---|"
+    );
     for c in &tried {
         eprintln!(
-            "| {:?} | {} | {:.4} | {:.2} | {:.1} |",
-            c.convention, c.components, c.val_ade, c.val_log_likelihood, c.seconds
+            "| {:?} | {} | {:e} | {:.4} | {:.2} | {:.1} |",
+            c.convention, c.components, c.reg, c.val_ade, c.val_log_likelihood, c.seconds
         );
     }
     let path = out.join("gmr.json");

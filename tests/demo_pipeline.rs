@@ -62,23 +62,34 @@ fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_giv
     let windows: Vec<Window> = read_table(out.path()).unwrap();
     let predictions: Vec<Prediction> = read_table(out.path()).unwrap();
     assert!(windows.len() > 1000, "only {} windows", windows.len());
-    assert_eq!(predictions.len(), windows.len());
     let wkeys: std::collections::HashSet<_> = windows
         .iter()
         .map(|w| (&w.vehicle, w.seq, w.t_last_ns))
         .collect();
+    let mut per_model: BTreeMap<&str, usize> = BTreeMap::new();
     for pr in &predictions {
         assert!(
             wkeys.contains(&(&pr.vehicle, pr.window_seq, pr.t_last_ns)),
             "orphan prediction {pr:?}"
         );
-        assert_eq!(pr.model, "cv");
+        *per_model.entry(pr.model.as_str()).or_default() += 1;
     }
+    // Both models answered every window; GMR also gave a covariance per point.
+    assert_eq!(
+        per_model,
+        BTreeMap::from([("cv", windows.len()), ("gmr", windows.len())])
+    );
+    assert!(
+        predictions
+            .iter()
+            .filter(|p| p.model == "gmr")
+            .all(|p| p.cov.as_ref().is_some_and(|c| c.len() == HORIZON))
+    );
 
     // The report's numbers equal an independent recomputation from the raw flights.
     let report = compute(out.path(), 3).unwrap();
-    assert_eq!(report.models.len(), 1);
-    let cv = &report.models[0];
+    assert_eq!(report.models.len(), 2);
+    let cv = report.models.iter().find(|m| m.model == "cv").unwrap();
     let raw: HashMap<&str, Vec<(i64, [f64; 3])>> = flights
         .flights
         .iter()
@@ -94,7 +105,7 @@ fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_giv
         .collect();
     let mut errors = vec![Vec::new(); HORIZON];
     let mut incomplete = 0;
-    for pr in &predictions {
+    for pr in predictions.iter().filter(|p| p.model == "cv") {
         let dt = secs_to_ns(pr.dt);
         let fut: Option<Vec<[f64; 3]>> = (1..=HORIZON as i64)
             .map(|k| {
@@ -116,7 +127,7 @@ fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_giv
     }
     assert!(incomplete > 0, "the ends of flights have no future");
     assert_eq!(cv.incomplete, incomplete);
-    assert_eq!(cv.evaluated, predictions.len() - incomplete);
+    assert_eq!(cv.evaluated, windows.len() - incomplete);
     assert_eq!(cv.orphan, 0);
     for (k, (errs, have)) in errors.iter().zip(&cv.per_point).enumerate() {
         let m = touchdown::stats::MeanStd::of(errs);

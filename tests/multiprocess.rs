@@ -11,14 +11,24 @@ use common::{Guard, bin, free_port, root};
 use touchdown::msg::{Position, Prediction};
 use touchdown::report::read_table;
 
-type Key = (String, u64, i64);
+type Key = (String, String, u64, i64);
 
 fn predictions(dir: &std::path::Path) -> BTreeMap<Key, Prediction> {
     let rows: Vec<Prediction> = read_table(dir).unwrap();
     let n = rows.len();
     let map: BTreeMap<Key, Prediction> = rows
         .into_iter()
-        .map(|p| ((p.vehicle.clone(), p.window_seq, p.t_last_ns), p))
+        .map(|p| {
+            (
+                (
+                    p.model.clone(),
+                    p.vehicle.clone(),
+                    p.window_seq,
+                    p.t_last_ns,
+                ),
+                p,
+            )
+        })
         .collect();
     assert_eq!(map.len(), n, "duplicate predictions");
     map
@@ -30,11 +40,11 @@ fn stages_in_separate_processes_predict_exactly_what_one_process_does() {
     touchdown::runtime::run(&common::demo(one.path(), &[]), None).unwrap();
 
     let many = tempfile::tempdir().unwrap();
-    let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
+    let ports: Vec<u16> = (0..5).map(|_| free_port()).collect();
     let site = format!("mp{}", ports[0]);
     // Start consumers first, producers last, each connected to every process started before it;
     // the liveliness handshake makes the order irrelevant, so it is reversed for one of them.
-    let order = ["parquet", "cv", "window", "replay"];
+    let order = ["parquet", "cv", "gmr", "window", "replay"];
     let mut procs = Vec::new();
     for (i, id) in order.iter().enumerate() {
         let mut cmd = Command::new(bin());
@@ -63,6 +73,7 @@ fn stages_in_separate_processes_predict_exactly_what_one_process_does() {
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     for (k, pa) in &a {
         assert_eq!(pa.points, b[k].points, "prediction {k:?} differs");
+        assert_eq!(pa.cov, b[k].cov, "covariance of {k:?} differs");
     }
     let pa: Vec<Position> = read_table(one.path()).unwrap();
     let pb: Vec<Position> = read_table(many.path()).unwrap();

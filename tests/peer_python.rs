@@ -63,9 +63,11 @@ fn python_client_decodes_live_predictions_and_pyarrow_duckdb_read_the_parquet_af
     for l in &lines {
         let msg = &l["msg"];
         let vehicle = msg["vehicle"].as_str().unwrap();
+        let model = msg["model"].as_str().unwrap();
+        assert!(model == "cv" || model == "gmr", "{model}");
         assert_eq!(
             l["key"].as_str().unwrap(),
-            format!("touchdown/{site}/prediction/cv/{vehicle}")
+            format!("touchdown/{site}/prediction/{model}/{vehicle}")
         );
         assert_eq!(msg["points"].as_array().unwrap().len(), 10);
     }
@@ -97,20 +99,23 @@ fn python_client_decodes_live_predictions_and_pyarrow_duckdb_read_the_parquet_af
     let predictions: Vec<Prediction> = read_table(&data).unwrap();
     assert_eq!(positions.len() as u64, sent["replay"]);
     assert_eq!(windows.len() as u64, sent["window"]);
-    assert_eq!(predictions.len() as u64, sent["cv"]);
+    assert_eq!(predictions.len() as u64, sent["cv"] + sent["gmr"]);
     assert!(
         positions.len() < 28690,
         "SIGTERM came after the whole replay; the test proves nothing"
     );
 
     // What Python decoded is what was stored.
-    let stored: HashMap<(String, u64), &Prediction> = predictions
+    let stored: HashMap<(String, String, u64), &Prediction> = predictions
         .iter()
-        .map(|p| ((p.vehicle.clone(), p.window_seq), p))
+        .map(|p| ((p.model.clone(), p.vehicle.clone(), p.window_seq), p))
         .collect();
     for l in &lines {
         let m: Prediction = serde_json::from_value(l["msg"].clone()).unwrap();
-        assert_eq!(stored[&(m.vehicle.clone(), m.window_seq)], &m);
+        assert_eq!(
+            stored[&(m.model.clone(), m.vehicle.clone(), m.window_seq)],
+            &m
+        );
     }
 
     // pyarrow and DuckDB read the same tables.

@@ -4,6 +4,7 @@
 //! - `absolute`: x = the 10 observed points (30 numbers), y = the 10 future points (30);
 //! - `relative`: everything minus the last observed point, so x = the first 9 observed points
 //!   (27; the last is always 0) and y = the future (30), and the prediction is added back.
+//!
 //! The file also records dt (seconds a step; absent for windows that were not sampled on a fixed
 //! step), the frame, the data and split it was fitted on, and its validation errors.
 

@@ -25,6 +25,8 @@ pub struct TrainConfig {
     pub components: Components,
     pub conventions: Vec<Convention>,
     pub fit: FitConfig,
+    /// Covariance regularisations to try (the best on validation is kept).
+    pub regs: Vec<f64>,
     pub dt: Option<f64>,
     pub frame: String,
     pub data: Vec<String>,
@@ -37,6 +39,7 @@ pub struct TrainConfig {
 pub struct Candidate {
     pub convention: Convention,
     pub components: usize,
+    pub reg: f64,
     pub val_ade: f64,
     pub val_log_likelihood: f64,
     pub seconds: f64,
@@ -69,13 +72,17 @@ pub fn train(
     for &conv in &cfg.conventions {
         let data = joint(train, conv);
         let val_data = joint(val, conv);
-        for &k in &ks {
+        for (k, reg) in ks
+            .iter()
+            .flat_map(|&k| cfg.regs.iter().map(move |&r| (k, r)))
+        {
             let t = Instant::now();
-            let label = format!("{conv:?} k={k}").to_lowercase();
+            let label = format!("{conv:?} k={k} reg={reg:e}").to_lowercase();
             let fitted = fit(
                 &data,
                 &FitConfig {
                     components: k,
+                    reg,
                     ..cfg.fit.clone()
                 },
                 &mut |r, it, ll| progress(&label, r, it, ll),
@@ -87,7 +94,7 @@ pub fn train(
             let file = GmrFile {
                 format: FORMAT.to_string(),
                 name: cfg.name.clone(),
-                version: format!("{}-{conv:?}-k{k}", cfg.name).to_lowercase(),
+                version: format!("{}-{conv:?}-k{k}-reg{reg:e}", cfg.name).to_lowercase(),
                 dt: cfg.dt,
                 frame: cfg.frame.clone(),
                 convention: conv,
@@ -102,7 +109,7 @@ pub fn train(
                         .map(|l| &l.flight)
                         .collect::<std::collections::BTreeSet<_>>()
                         .len(),
-                    reg: cfg.fit.reg,
+                    reg,
                     restarts: cfg.fit.restarts,
                     seed: cfg.fit.seed,
                     fit_seconds: seconds,
@@ -123,6 +130,7 @@ pub fn train(
             tried.push(Candidate {
                 convention: conv,
                 components: k,
+                reg,
                 val_ade: e.ade.mean,
                 val_log_likelihood: val_ll,
                 seconds,

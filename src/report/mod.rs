@@ -129,6 +129,9 @@ fn resampled(positions: &[&Position], dt: f64, max_gap: f64) -> HashMap<i64, Poi
     out
 }
 
+/// How far a window's truth moved, the window's (seq, t_last_ns), and the truth.
+type Lively = (f64, (u64, i64), [Point; HORIZON]);
+
 /// Computes the report over the tables in `dir`.
 pub fn compute(dir: &Path, examples: usize) -> Result<Report, ReportError> {
     let positions: Vec<Position> = read_table(dir)?;
@@ -150,7 +153,8 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, ReportError> {
 
     let mut truth_cache: HashMap<(&str, i64, i64), HashMap<i64, Point>> = HashMap::new();
     let mut models: BTreeMap<String, ModelErrors> = BTreeMap::new();
-    let mut example_rows: BTreeMap<(String, u64, i64), Example> = BTreeMap::new();
+    // Per vehicle, the evaluated window whose truth moved farthest: the plot's candidates.
+    let mut liveliest: HashMap<&str, Lively> = HashMap::new();
     for pr in &predictions {
         let m = models
             .entry(pr.model.clone())
@@ -193,15 +197,38 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, ReportError> {
         for ((errs, p), f) in m.errors.iter_mut().zip(&pr.points).zip(&future) {
             errs.push(dist(p, f));
         }
-        // Examples: the first windows (by vehicle, seq) that some model predicted, every model on them.
-        let ek = (pr.vehicle.clone(), pr.window_seq, pr.t_last_ns);
-        if example_rows.len() < examples || example_rows.contains_key(&ek) {
-            let e = example_rows.entry(ek).or_insert_with(|| Example {
-                vehicle: pr.vehicle.clone(),
+        let moved = dist(&future[HORIZON - 1], &w.points[HORIZON - 1]);
+        let best =
+            liveliest
+                .entry(pr.vehicle.as_str())
+                .or_insert((-1.0, (0, 0), [[0.0; 3]; HORIZON]));
+        if moved > best.0 {
+            *best = (
+                moved,
+                (pr.window_seq, pr.t_last_ns),
+                std::array::from_fn(|k| future[k]),
+            );
+        }
+    }
+    // Examples: the liveliest windows of the `examples` liveliest vehicles, every model on them.
+    let mut picks: Vec<(&str, Lively)> = liveliest.into_iter().collect();
+    picks.sort_by(|a, b| b.1.0.total_cmp(&a.1.0).then(a.0.cmp(b.0)));
+    picks.truncate(examples);
+    let mut example_rows: BTreeMap<(String, u64, i64), Example> = picks
+        .iter()
+        .filter_map(|(v, (_, (seq, t), truth))| {
+            let w = window_of.get(&(*v, *seq, *t))?;
+            let e = Example {
+                vehicle: v.to_string(),
                 observed: w.points,
-                truth: std::array::from_fn(|k| future[k]),
+                truth: *truth,
                 predicted: BTreeMap::new(),
-            });
+            };
+            Some(((v.to_string(), *seq, *t), e))
+        })
+        .collect();
+    for pr in &predictions {
+        if let Some(e) = example_rows.get_mut(&(pr.vehicle.clone(), pr.window_seq, pr.t_last_ns)) {
             e.predicted.insert(pr.model.clone(), pr.points);
         }
     }
