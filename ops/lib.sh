@@ -25,16 +25,48 @@ ensure_rust() {
   fi
 }
 
-# The Python peers of the tests, pinned, in .venv (idempotent: reinstalls only when the pins change).
+# The Python peers of the tests and the models/ package's tools, pinned, in .venv (idempotent:
+# reinstalls only when the pins change).
 ensure_python() {
-  local req="$ROOT/tests/peers/requirements.txt" stamp="$ROOT/.venv/.requirements"
+  local stamp="$ROOT/.venv/.requirements"
   if [ ! -x "$ROOT/.venv/bin/python" ]; then
     log "creating .venv"
     python3 -m venv "$ROOT/.venv"
   fi
-  if ! cmp -s "$req" "$stamp"; then
-    log "installing Python peers ($(grep -vc '^#' "$req") packages)"
-    "$ROOT/.venv/bin/pip" install --disable-pip-version-check -q -r "$req"
-    cp "$req" "$stamp"
+  local reqs=("$ROOT/tests/peers/requirements.txt" "$ROOT/models/requirements.txt" "$ROOT/models/requirements-train.txt")
+  if ! cat "${reqs[@]}" | cmp -s - "$stamp"; then
+    # torch from PyPI is a ~5 GB CUDA build (it runs on CPU): the first install takes minutes.
+    log "installing pinned Python packages (first time: torch, several minutes)"
+    "$ROOT/.venv/bin/pip" install --disable-pip-version-check -q "${reqs[@]/#/-r}"
+    "$ROOT/.venv/bin/pip" install --disable-pip-version-check -q --no-deps -e "$ROOT/models"
+    cat "${reqs[@]}" > "$stamp"
   fi
+}
+
+# ONNX Runtime's shared library for ort's load-dynamic, taken from PyPI's onnxruntime wheel
+# (pinned: ort 2.0.0-rc.15 targets ONNX Runtime 1.31) into .tools/onnxruntime/.
+ORT_VERSION=1.31.1
+ensure_onnxruntime() {
+  local dir="$ROOT/.tools/onnxruntime"
+  if [ ! -f "$dir/libonnxruntime.so" ] || [ "$(cat "$dir/VERSION" 2>/dev/null)" != "$ORT_VERSION" ]; then
+    log "fetching ONNX Runtime $ORT_VERSION (PyPI wheel onnxruntime==$ORT_VERSION)"
+    local tmp
+    tmp="$(mktemp -d)"
+    python3 -m pip download --disable-pip-version-check -q --no-deps --only-binary=:all: \
+      -d "$tmp" "onnxruntime==$ORT_VERSION"
+    mkdir -p "$dir"
+    python3 - "$tmp" "$dir" "$ORT_VERSION" <<'PY'
+import glob, sys, zipfile
+tmp, out, ver = sys.argv[1:]
+(wheel,) = glob.glob(f"{tmp}/onnxruntime-{ver}-*.whl")
+with zipfile.ZipFile(wheel) as z:
+    data = z.read(f"onnxruntime/capi/libonnxruntime.so.{ver}")
+with open(f"{out}/libonnxruntime.so", "wb") as f:
+    f.write(data)
+with open(f"{out}/VERSION", "w") as f:
+    f.write(ver)
+PY
+    rm -rf "$tmp"
+  fi
+  export ORT_DYLIB_PATH="$dir/libonnxruntime.so"
 }

@@ -14,7 +14,7 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
-use crate::data::{DataError, Trajectory, read_flights, read_windows_with_ids};
+use crate::data::{DataError, Flight, Trajectory, read_flights, read_windows_with_ids};
 use crate::msg::{HORIZON, Position};
 use crate::resample::secs_to_ns;
 use crate::stages::window::{WindowConfig, Windower};
@@ -91,61 +91,70 @@ pub fn from_flights(
             if exclude.contains(&f.id) {
                 continue;
             }
-            let mut w = Windower::new(WindowConfig {
-                dt,
-                stride: 1,
-                max_gap,
-                evict_after: 1e9,
-                max_vehicles: 1,
-                allow: Vec::new(),
-            });
-            let now = Instant::now();
-            let mut windows = Vec::new();
-            for (i, (t, p)) in f.samples.iter().enumerate() {
-                let pos = Position {
-                    site: String::new(),
-                    vehicle: f.id.clone(),
-                    source: String::new(),
-                    frame: String::new(),
-                    t_ns: secs_to_ns(*t),
-                    recv_ns: 0,
-                    seq: i as u64,
-                    x: p[0],
-                    y: p[1],
-                    z: p[2],
-                };
-                // Rejected samples are rejected here exactly as live.
-                if let Ok(ws) = w.push(&pos, now) {
-                    windows.extend(ws);
-                }
-            }
-            // A window and the one 10 steps later on the same track make one trajectory (a
-            // restart in between would leave no window at exactly +10 dt).
-            let by_t: HashMap<i64, usize> = windows
-                .iter()
-                .enumerate()
-                .map(|(i, w)| (w.t_last_ns, i))
-                .collect();
-            let step = secs_to_ns(dt) * HORIZON as i64;
-            for w in &windows {
-                if let Some(&j) = by_t.get(&(w.t_last_ns + step)) {
-                    let later = &windows[j];
-                    let traj: Trajectory = std::array::from_fn(|k| {
-                        if k < HORIZON {
-                            w.points[k]
-                        } else {
-                            later.points[k - HORIZON]
-                        }
-                    });
-                    out.push(Labelled {
+            out.extend(
+                trajectories_of(&f, dt, max_gap)
+                    .into_iter()
+                    .map(|traj| Labelled {
                         flight: f.id.clone(),
                         traj,
-                    });
-                }
-            }
+                    }),
+            );
         }
     }
     Ok(out)
+}
+
+/// The 20-point trajectories of one flight at `dt`, exactly as the window stage sees it.
+pub fn trajectories_of(f: &Flight, dt: f64, max_gap: f64) -> Vec<Trajectory> {
+    let mut w = Windower::new(WindowConfig {
+        dt,
+        stride: 1,
+        max_gap,
+        evict_after: 1e9,
+        max_vehicles: 1,
+        allow: Vec::new(),
+    });
+    let now = Instant::now();
+    let mut windows = Vec::new();
+    for (i, (t, p)) in f.samples.iter().enumerate() {
+        let pos = Position {
+            site: String::new(),
+            vehicle: f.id.clone(),
+            source: String::new(),
+            frame: String::new(),
+            t_ns: secs_to_ns(*t),
+            recv_ns: 0,
+            seq: i as u64,
+            x: p[0],
+            y: p[1],
+            z: p[2],
+        };
+        // Rejected samples are rejected here exactly as live.
+        if let Ok(ws) = w.push(&pos, now) {
+            windows.extend(ws);
+        }
+    }
+    // A window and the one 10 steps later on the same track make one trajectory (a restart in
+    // between would leave no window at exactly +10 dt).
+    let by_t: HashMap<i64, usize> = windows
+        .iter()
+        .enumerate()
+        .map(|(i, w)| (w.t_last_ns, i))
+        .collect();
+    let step = secs_to_ns(dt) * HORIZON as i64;
+    windows
+        .iter()
+        .filter_map(|w| {
+            let later = &windows[*by_t.get(&(w.t_last_ns + step))?];
+            Some(std::array::from_fn(|k| {
+                if k < HORIZON {
+                    w.points[k]
+                } else {
+                    later.points[k - HORIZON]
+                }
+            }))
+        })
+        .collect()
 }
 
 /// Splits by flight: a seeded shuffle of the distinct flights, `val_fraction` of them (at least
@@ -188,5 +197,98 @@ mod tests {
         assert_eq!(vf.len(), 2);
         assert!(t.iter().all(|l| !vf.contains(&l.flight)));
         assert!(v.iter().all(|l| vf.contains(&l.flight)));
+    }
+
+    /// The vectors the Python loaders (models/touchdown_models/data.py) are tested against:
+    /// what this code computes, so the twins cannot drift. TOUCHDOWN_BLESS=1 rewrites them.
+    #[test]
+    fn python_twin_vectors_are_current() {
+        use crate::resample::Resampler;
+        let mut cases = Vec::new();
+        let ms = 1_000_000i64;
+        let mut add = |name: &str, dt: f64, max_gap: f64, samples: Vec<(i64, [f64; 3])>| {
+            let mut r = Resampler::new(dt, max_gap);
+            let mut points = Vec::new();
+            let mut resets = 0;
+            for (t, p) in &samples {
+                if let Ok(a) = r.push(*t, *p) {
+                    resets += a.reset as u32;
+                    points.extend(
+                        a.points
+                            .iter()
+                            .map(|(g, q)| serde_json::json!([*g as f64, q[0], q[1], q[2]])),
+                    );
+                }
+            }
+            let samples: Vec<_> = samples
+                .iter()
+                .map(|(t, p)| serde_json::json!([t, p[0], p[1], p[2]]))
+                .collect();
+            cases.push(serde_json::json!({"name": name, "dt": dt, "max_gap": max_gap, "samples": samples, "points": points, "resets": resets}));
+        };
+        add(
+            "regular 100 Hz",
+            0.1,
+            0.5,
+            (0..100)
+                .map(|i| {
+                    (
+                        i * 10 * ms,
+                        [
+                            (i as f64 * 0.1).sin(),
+                            i as f64 * 0.01,
+                            1.0 / (1.0 + i as f64),
+                        ],
+                    )
+                })
+                .collect(),
+        );
+        let irregular = vec![
+            (3 * ms, [0.0, 0.0, 0.0]),
+            (77 * ms, [0.3, -0.1, 0.9]),
+            (77 * ms, [9.0, 9.0, 9.0]),
+            (60 * ms, [9.0, 9.0, 9.0]),
+            (151 * ms, [f64::NAN, 0.0, 0.0]),
+            (152 * ms, [0.7, 0.2, 0.85]),
+            (152 * ms + 1, [0.7000001, 0.2, 0.85]),
+            (640 * ms, [1.1, 0.4, 0.5]),
+            (1_400 * ms, [2.0, 0.5, 0.2]),
+            (1_401 * ms, [2.0, 0.5, 0.2]),
+            (1_733 * ms, [2.2, 0.6, 0.1]),
+        ];
+        add("irregular, rejects and a gap", 0.1, 0.5, irregular);
+        add(
+            "negative times, dt 0.05",
+            0.05,
+            0.2,
+            (0..30)
+                .map(|i| (-500 * ms + i * 23 * ms, [i as f64, -(i as f64), 0.5]))
+                .collect(),
+        );
+        let log = "../shared/data/real-raw/manual.csv";
+        let mut f = read_flights(Path::new(log), &["manual_0".to_string()])
+            .unwrap()
+            .flights
+            .remove(0);
+        f.samples.truncate(900);
+        let trajs = trajectories_of(&f, 0.1, 0.5);
+        assert!(!trajs.is_empty());
+        let want = serde_json::json!({
+            "resampler": cases,
+            "trajectories": {"log": log, "flight": "manual_0", "rows": 900, "dt": 0.1, "max_gap": 0.5, "trajectories": trajs},
+        });
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/resample_vectors.json");
+        if std::env::var_os("TOUCHDOWN_BLESS").is_some() {
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(&path, serde_json::to_string(&want).unwrap()).unwrap();
+        }
+        let have: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert!(
+            have == want,
+            "{} is stale: TOUCHDOWN_BLESS=1 cargo test rewrites it",
+            path.display()
+        );
     }
 }

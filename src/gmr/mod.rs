@@ -340,6 +340,42 @@ mod tests {
     }
 
     #[test]
+    fn samples_follow_the_conditional_mixture() {
+        use rand::SeedableRng;
+        let gmm = Gmm {
+            priors: vec![0.4, 0.6],
+            means: vec![
+                DVector::from_vec(vec![0.0, 0.0, 1.0]),
+                DVector::from_vec(vec![1.0, 3.0, -1.0]),
+            ],
+            covariances: vec![
+                DMatrix::from_row_slice(3, 3, &[1.0, 0.5, 0.2, 0.5, 1.0, 0.3, 0.2, 0.3, 1.0]),
+                DMatrix::from_row_slice(3, 3, &[1.0, -0.4, 0.0, -0.4, 2.0, 0.5, 0.0, 0.5, 1.5]),
+            ],
+        };
+        let c = Conditioner::new(&gmm, 1).unwrap();
+        let cond = c.condition(&DVector::from_vec(vec![0.6]));
+        let cov = c.covariance(&cond);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let n = 40_000;
+        let s = c.sample(&cond, n, &mut rng);
+        let mean = s.iter().fold(DVector::zeros(2), |a, v| a + v) / n as f64;
+        let emp = s.iter().fold(DMatrix::zeros(2, 2), |a, v| {
+            a + (v - &mean) * (v - &mean).transpose()
+        }) / (n - 1) as f64;
+        // Monte Carlo error at n = 40000 is about 1 %; 5 sigma bounds.
+        assert!(
+            (&mean - &cond.mean).amax() < 0.05,
+            "{mean} vs {}",
+            cond.mean
+        );
+        assert!((emp - &cov).amax() < 0.08, "{cov}");
+        // Same seed, same samples.
+        let mut rng2 = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        assert_eq!(c.sample(&cond, 3, &mut rng2), s[..3].to_vec());
+    }
+
+    #[test]
     fn wrong_shapes_and_singular_covariances_are_refused() {
         let bad = Gmm {
             priors: vec![1.0],

@@ -367,3 +367,105 @@ impl Component for ParquetSink {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::read_table;
+
+    fn pos(i: u64, recv_ns: i64) -> Position {
+        Position {
+            site: "s".into(),
+            vehicle: "v".into(),
+            source: "t".into(),
+            frame: "site-enu".into(),
+            t_ns: i as i64,
+            recv_ns,
+            seq: i,
+            x: i as f64,
+            y: 0.0,
+            z: 0.0,
+        }
+    }
+
+    fn writer(dir: &Path, max_rows: u64, max_age: f64) -> TableWriter<Position> {
+        let cfg = ParquetConfig {
+            dir: dir.to_path_buf(),
+            max_rows,
+            max_age,
+            batch_rows: 7,
+            zstd_level: 3,
+        };
+        TableWriter::new(
+            dir.join(Position::TABLE),
+            "sink".into(),
+            WriterProperties::builder().build(),
+            cfg,
+        )
+    }
+
+    #[test]
+    fn rotates_by_rows_and_by_day_and_every_file_is_complete() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = writer(dir.path(), 20, 3600.0);
+        let day1 = 1_700_000_000_000_000_000; // 2023-11-14
+        let day2 = day1 + 86_400_000_000_000;
+        for i in 0..50 {
+            w.push(pos(i, day1)).unwrap();
+        }
+        for i in 50..60 {
+            w.push(pos(i, day2)).unwrap();
+        }
+        // Before finish, what is closed is readable and nothing partial is visible.
+        assert!(!w.closed.is_empty());
+        w.finish().unwrap();
+        // 50 rows at most 20 (+ a batch) a file on day 1, then day 2 in its own partition.
+        let names: Vec<String> = w.closed.iter().map(|p| p.display().to_string()).collect();
+        assert!(
+            names
+                .iter()
+                .filter(|n| n.contains("date=2023-11-14"))
+                .count()
+                >= 3,
+            "{names:?}"
+        );
+        assert_eq!(
+            names
+                .iter()
+                .filter(|n| n.contains("date=2023-11-15"))
+                .count(),
+            1,
+            "{names:?}"
+        );
+        let rows: Vec<Position> = read_table(dir.path()).unwrap();
+        let mut seqs: Vec<u64> = rows.iter().map(|p| p.seq).collect();
+        seqs.sort();
+        assert_eq!(seqs, (0..60).collect::<Vec<_>>());
+        let tmp = std::fs::read_dir(dir.path().join("position/date=2023-11-14"))
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .ends_with(".tmp")
+            })
+            .count();
+        assert_eq!(tmp, 0);
+    }
+
+    #[test]
+    fn rotates_by_age() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = writer(dir.path(), 1_000_000, 0.5);
+        w.push(pos(0, 0)).unwrap();
+        let due = w.deadline().unwrap();
+        w.rotate_if_due(due - Duration::from_millis(1)).unwrap();
+        assert!(w.closed.is_empty(), "rotated before max_age");
+        w.rotate_if_due(due).unwrap();
+        assert_eq!(w.closed.len(), 1);
+        assert_eq!(w.deadline(), None);
+        let rows: Vec<Position> = read_table(dir.path()).unwrap();
+        assert_eq!(rows.len(), 1);
+    }
+}

@@ -131,3 +131,41 @@ impl Component for Replay {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::data::{Flight, read_flights, write_flights_parquet};
+
+    #[test]
+    fn csv_and_parquet_logs_read_the_same_and_selection_is_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("f.csv");
+        std::fs::write(
+            &csv,
+            "flight_id,t,x,y,z\nb,0.5,1,2,3\na,0.1,4,5,6\nb,0.4,7,8,9\n",
+        )
+        .unwrap();
+        let f = read_flights(&csv, &[]).unwrap();
+        // Flights in order of first appearance, samples in file order (out-of-order kept for the
+        // window stage to judge).
+        assert_eq!(
+            f.flights,
+            vec![
+                Flight {
+                    id: "b".into(),
+                    samples: vec![(0.5, [1.0, 2.0, 3.0]), (0.4, [7.0, 8.0, 9.0])]
+                },
+                Flight {
+                    id: "a".into(),
+                    samples: vec![(0.1, [4.0, 5.0, 6.0])]
+                },
+            ]
+        );
+        let pq = dir.path().join("f.parquet");
+        write_flights_parquet(&pq, &f.flights).unwrap();
+        assert_eq!(read_flights(&pq, &[]).unwrap().flights, f.flights);
+        assert_eq!(read_flights(&pq, &["a".into()]).unwrap().flights.len(), 1);
+        let e = read_flights(&pq, &["zz".into()]).unwrap_err().to_string();
+        assert!(e.contains("zz") && e.contains("f.parquet"), "{e}");
+    }
+}

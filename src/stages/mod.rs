@@ -3,6 +3,7 @@
 //! One file per stage `type`; this registry maps the name to its config and builder.
 
 pub mod cv;
+pub mod gan;
 pub mod gmr;
 pub mod window;
 
@@ -15,10 +16,11 @@ pub enum StageConfig {
     Window(window::WindowConfig),
     Cv(cv::CvConfig),
     Gmr(gmr::GmrConfig),
+    Gan(gan::GanConfig),
 }
 
 impl StageConfig {
-    pub const TYPES: &'static [&'static str] = &["window", "cv", "gmr"];
+    pub const TYPES: &'static [&'static str] = &["window", "cv", "gmr", "gan"];
 
     pub fn parse(type_name: &str, t: toml::Table) -> Result<Self, String> {
         let v = toml::Value::Table(t);
@@ -27,6 +29,7 @@ impl StageConfig {
             "window" => v.try_into().map(Self::Window).map_err(e),
             "cv" => v.try_into().map(Self::Cv).map_err(e),
             "gmr" => v.try_into().map(Self::Gmr).map_err(e),
+            "gan" => v.try_into().map(Self::Gan).map_err(e),
             other => Err(format!(
                 "unknown stage type {other:?} (known: {:?})",
                 Self::TYPES
@@ -39,6 +42,7 @@ impl StageConfig {
             Self::Window(c) => c.problems(),
             Self::Cv(c) => c.problems(),
             Self::Gmr(c) => c.problems(cx),
+            Self::Gan(c) => c.problems(cx),
         }
     }
 
@@ -46,7 +50,7 @@ impl StageConfig {
     pub fn accepts(&self, t: &Topic) -> bool {
         match self {
             Self::Window(_) => *t == Topic::Position,
-            Self::Cv(_) | Self::Gmr(_) => *t == Topic::Window,
+            Self::Cv(_) | Self::Gmr(_) | Self::Gan(_) => *t == Topic::Window,
         }
     }
 
@@ -54,7 +58,7 @@ impl StageConfig {
     pub fn emits(&self, t: &Topic) -> bool {
         match self {
             Self::Window(_) => *t == Topic::Window,
-            Self::Cv(_) | Self::Gmr(_) => matches!(t, Topic::Prediction { .. }),
+            Self::Cv(_) | Self::Gmr(_) | Self::Gan(_) => matches!(t, Topic::Prediction { .. }),
         }
     }
 
@@ -63,6 +67,7 @@ impl StageConfig {
             Self::Window(c) => Box::new(c.build(cx)?),
             Self::Cv(c) => Box::new(c.build(cx)?),
             Self::Gmr(c) => Box::new(c.build(cx)?),
+            Self::Gan(c) => Box::new(c.build(cx)?),
         })
     }
 }

@@ -11,13 +11,16 @@ import time
 from collections import defaultdict
 
 import numpy as np
+import numpy.typing as npt
+
 from gmr import GMM
 
 
-def features(obs: np.ndarray, convention: str) -> np.ndarray:
+def features(obs: npt.NDArray[np.float64], convention: str) -> npt.NDArray[np.float64]:
+    """The model's x: the observed points, or the first 9 relative to the last."""
     if convention == "absolute":
         return obs.reshape(len(obs), -1)
-    rel = obs[:, :9, :] - obs[:, 9:10, :]
+    rel: npt.NDArray[np.float64] = obs[:, :9, :] - obs[:, 9:10, :]
     return rel.reshape(len(obs), -1)
 
 

@@ -19,8 +19,12 @@ def main() -> int:
         d = ds.dataset(root / table, format="parquet", partitioning="hive")
         t = d.to_table()
         glob = str(root / table / "**" / "*.parquet")
-        n_duck = con.execute(f"SELECT count(*) FROM read_parquet('{glob}', hive_partitioning = true)").fetchone()
-        dates = con.execute(f"SELECT DISTINCT date FROM read_parquet('{glob}', hive_partitioning = true)").fetchall()
+        n_duck = con.execute(
+            f"SELECT count(*) FROM read_parquet('{glob}', hive_partitioning = true)"
+        ).fetchone()
+        dates = con.execute(
+            f"SELECT DISTINCT date FROM read_parquet('{glob}', hive_partitioning = true)"
+        ).fetchall()
         info: dict[str, object] = {
             "pyarrow_rows": t.num_rows,
             "duckdb_rows": n_duck[0] if n_duck else None,
@@ -29,7 +33,9 @@ def main() -> int:
         }
         if table == "prediction":
             # Point 1's x of every prediction, via DuckDB's list indexing (1-based).
-            s = con.execute(f"SELECT sum(x[1]), count(DISTINCT vehicle) FROM read_parquet('{glob}')").fetchone()
+            s = con.execute(
+                f"SELECT sum(x[1]), count(DISTINCT vehicle) FROM read_parquet('{glob}')"
+            ).fetchone()
             info["sum_x1"] = s[0] if s else None
             info["vehicles"] = s[1] if s else None
         out[table] = info

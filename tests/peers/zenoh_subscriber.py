@@ -58,7 +58,10 @@ def main() -> int:
             validator(schema_id).validate(msg)
             if schema_id != "touchdown.prediction.v1":
                 continue  # end of stream on the topic root
-            print(json.dumps({"key": str(sample.key_expr), "schema": schema_id, "msg": msg}), flush=True)
+            print(
+                json.dumps({"key": str(sample.key_expr), "schema": schema_id, "msg": msg}),
+                flush=True,
+            )
             got += 1
             if got >= a.count:
                 break

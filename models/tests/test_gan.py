@@ -1,0 +1,262 @@
+"""The GAN: shapes, invariances, determinism, a training smoke run, and its ONNX export."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+from touchdown_models.data import read_flights, read_windows
+from touchdown_models.export import ENC_OUT, FORMAT, load_models, session
+from touchdown_models.gan import (
+    MODES,
+    Discriminator,
+    GanConfig,
+    Generator,
+    Mode,
+    Normalization,
+)
+from touchdown_models.train import (
+    Trainer,
+    TrainOptions,
+    load_dataset,
+    main,
+    split_by_flight,
+)
+
+torch.set_num_threads(1)  # the shared machine stalls with two
+
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+NORM = Normalization((10.0, 10.0, 5.0), (100.0, 100.0, 50.0))
+KEYS = [
+    "touchdown.format",
+    "touchdown.role",
+    "dt",
+    "frame",
+    "noise_dim",
+    "noise_scale",
+    "mode",
+    "normalization",
+    "dataset",
+    "split",
+    "code_version",
+    "val_ade",
+    "val_ade_single",
+    "config",
+]
+
+
+def small(mode: Mode) -> GanConfig:
+    return GanConfig(embedding=8, hidden=16, noise_dim=4, gen_mlp=(16,), dis_mlp=(16,), mode=mode)
+
+
+def rand(*shape: int, seed: int = 0, scale: float = 50.0) -> torch.Tensor:
+    return torch.randn(*shape, generator=torch.Generator().manual_seed(seed)) * scale
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_shapes(mode: Mode) -> None:
+    cfg = small(mode)
+    g, d = Generator(cfg, NORM), Discriminator(cfg, NORM)
+    obs, z = rand(5, 10, 3), rand(5, 4, scale=1.0)
+    pred = g(obs, z)
+    assert pred.shape == (5, 10, 3)
+    h, last_point, last_disp = g.encode(obs)
+    assert h.shape == (5, 16) and last_point.shape == (5, 3) and last_disp.shape == (5, 3)
+    assert torch.equal(g.decode(h, last_point, last_disp, z), pred)
+    assert d(torch.cat([obs, pred], dim=1)).shape == (5,)
+
+
+def test_the_paper_size_is_the_papers() -> None:
+    # ~184k generator parameters at embedding 32, hidden 128, noise 8 (the brief's count).
+    from touchdown_models.gan import n_params
+
+    assert 180_000 < n_params(Generator(GanConfig(mode="paper"), NORM)) < 190_000
+
+
+def test_paper_mode_is_translation_invariant_and_pad_mode_is_not() -> None:
+    obs, z = rand(4, 10, 3), rand(4, 4, seed=1, scale=1.0)
+    shift = torch.tensor([30.0, -20.0, 10.0])
+    torch.manual_seed(0)
+    paper = Generator(small("paper"), NORM)
+    torch.testing.assert_close(paper(obs + shift, z), paper(obs, z) + shift, atol=1e-4, rtol=0)
+    torch.manual_seed(0)
+    pad = Generator(small("pad"), NORM)
+    assert (pad(obs + shift, z) - (pad(obs, z) + shift)).abs().max() > 1e-3
+
+
+def test_noise_changes_the_prediction() -> None:
+    g = Generator(small("pad"), NORM)
+    obs = rand(3, 10, 3)
+    assert not torch.equal(g(obs, rand(3, 4, seed=1)), g(obs, rand(3, 4, seed=2)))
+
+
+def test_normalization_is_the_rms_per_axis() -> None:
+    t = np.zeros((2, 20, 3))
+    t[:, :, 0] = np.arange(20) * 2.0  # x moves 2 a step
+    t[:, :, 2] = 3.0  # z is constant: no steps, so its displacement scale falls back to 1
+    n = Normalization.from_data(t)
+    assert n.disp_scale == pytest.approx((2.0, 1.0, 1.0))
+    assert n.pos_scale[2] == pytest.approx(3.0)
+    assert Normalization.from_json(json.loads(n.dumps())) == n
+
+
+def _weights(tr: Trainer) -> dict[str, torch.Tensor]:
+    return {**tr.g.state_dict(), **{f"d.{k}": v for k, v in tr.d.state_dict().items()}}
+
+
+def test_training_is_deterministic() -> None:
+    batch = rand(16, 20, 3, seed=3)
+
+    def run(seed: int) -> dict[str, torch.Tensor]:
+        tr = Trainer(small("pad"), NORM, TrainOptions(seed=seed, variety_k=2))
+        gen = torch.Generator().manual_seed(seed)
+        for _ in range(3):
+            tr.iteration(batch, gen)
+        return _weights(tr)
+
+    a, b, c = run(0), run(0), run(1)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert any(not torch.equal(a[k], c[k]) for k in a)
+
+
+def test_split_is_by_flight() -> None:
+    flights = [f"f{i % 10}" for i in range(100)]
+    tr, va, vf = split_by_flight(flights, 0.2, 0)
+    assert len(vf) == 2 and len(tr) + len(va) == 100
+    assert {flights[i] for i in va} == set(vf)
+    assert not {flights[i] for i in tr} & set(vf)
+    assert split_by_flight(flights, 0.2, 0)[2] == vf  # seeded
+
+
+def test_real_windows_are_labelled_by_source_flight() -> None:
+    ds = load_dataset([DATA / "real" / "train.csv"], DATA / "real" / "windows_index.csv")
+    assert ds.trajs.shape == (2430, 20, 3) and ds.dt is None
+    assert len(set(ds.flights)) == 37
+    _, _, vf = split_by_flight(ds.flights, 0.2, 0)
+    assert len(vf) == 7
+
+
+def test_raw_flights_are_resampled_and_strided(tmp_path: Path) -> None:
+    samples = read_flights(DATA / "real-raw" / "automatic.csv")["automatic_2"][:2000]
+    log = tmp_path / "log.csv"
+    with open(log, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["flight_id", "t", "x", "y", "z"])
+        for i, (t, p) in enumerate(samples):
+            w.writerow(["a" if i < 1000 else "b", t, *p])
+    with pytest.raises(ValueError, match="--dt"):
+        load_dataset([log])
+    full = load_dataset([log], dt=0.1)
+    assert full.kind == "flights" and set(full.flights) == {"a", "b"}
+    every3 = load_dataset([log], dt=0.1, stride=3)
+    assert len(every3.flights) == sum((full.flights.count(f) + 2) // 3 for f in ("a", "b"))
+    assert set(load_dataset([log], dt=0.1, exclude=["a"]).flights) == {"b"}
+    with pytest.raises(ValueError, match="mixes"):
+        load_dataset([log, DATA / "vertical" / "val.csv"], dt=0.1)
+
+
+def _small_windows(tmp_path: Path) -> Path:
+    w = read_windows(DATA / "vertical" / "train.csv")[:80]
+    p = tmp_path / "train.csv"
+    with open(p, "w", newline="") as f:
+        out = csv.writer(f)
+        out.writerow(["traj_id", "step", "x", "y", "z"])
+        for i, t in enumerate(w):
+            for s, (x, y, z) in enumerate(t):
+                out.writerow([i, s, x, y, z])
+    return p
+
+
+ARGS = ["--dt", "1", "--hidden", "16", "--embedding", "8", "--noise-dim", "4"]
+ARGS += ["--gen-mlp", "16", "--dis-mlp", "16", "--batch", "16", "--variety-k", "2"]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 3-epoch run on 64 training trajectories, exported, the last epoch after a resume."""
+    tmp = tmp_path_factory.mktemp("gan")
+    data = _small_windows(tmp)
+    out = tmp / "run"
+    common = ["--data", str(data), *ARGS, "--out", str(out)]
+    assert main([*common, "--epochs", "2", "--no-export"]) == 0
+    assert main([*common, "--epochs", "3", "--resume"]) == 0
+    return out
+
+
+def test_training_writes_log_checkpoint_and_resumes_exactly(trained: Path, tmp_path: Path) -> None:
+    rows = [json.loads(line) for line in (trained / "train_log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2, 3]
+    assert all(len(r["val_ade"]) == 10 and len(r["val_ade_single"]) == 10 for r in rows)
+    ck = torch.load(trained / "checkpoint.pt", weights_only=True)
+    assert ck["epoch"] == 3 and ck["meta"]["n_train"] == 64 and ck["meta"]["n_val"] == 16
+
+    # The same three epochs without the interruption give the same weights.
+    straight = tmp_path / "straight"
+    data = _small_windows(tmp_path)
+    assert main(["--data", str(data), *ARGS, "--out", str(straight), "--epochs", "3"]) == 0
+    ck2 = torch.load(straight / "checkpoint.pt", weights_only=True)
+    assert all(torch.equal(ck["generator"][k], ck2["generator"][k]) for k in ck["generator"])
+
+
+def test_exported_graphs_match_pytorch(trained: Path) -> None:
+    ck = torch.load(trained / "best.pt", weights_only=True)  # what the run exported
+    g, d = load_models(ck)
+    gen, enc, dec, dis = (
+        session(trained / f"{r}.onnx") for r in ("generator", "encoder", "decoder", "discriminator")
+    )
+    for b in (1, 5):
+        obs = rand(b, 10, 3, seed=b).numpy()
+        z = rand(b, 4, seed=10 + b, scale=1.0).numpy()
+        traj = rand(b, 20, 3, seed=20 + b).numpy()
+        with torch.no_grad():
+            want = g(torch.from_numpy(obs), torch.from_numpy(z)).numpy()
+            want_score = d(torch.from_numpy(traj)).numpy()
+        pred = gen.run(None, {"obs": obs, "z": z})[0]
+        assert pred.shape == (b, 10, 3) and pred.dtype == np.float32
+        np.testing.assert_allclose(pred, want, atol=1e-4, rtol=0)
+        state = dict(zip(ENC_OUT, enc.run(None, {"obs": obs}), strict=True))
+        assert state["h"].shape == (b, 16)
+        np.testing.assert_allclose(dec.run(None, {**state, "z": z})[0], pred, atol=1e-5, rtol=0)
+        score = dis.run(None, {"traj": traj})[0]
+        assert score.shape == (b,)
+        np.testing.assert_allclose(score, want_score, atol=1e-4, rtol=0)
+
+
+def test_parity_file_holds_for_onnxruntime(trained: Path) -> None:
+    p = json.loads((trained / "parity.json").read_text())
+    i, o = p["inputs"], p["outputs"]
+    tol = {"atol": p["tolerance"], "rtol": p["rel_tolerance"]}
+    assert tol == {"atol": 1e-4, "rtol": 1e-6}
+    obs, z, traj = (np.array(i[k], dtype=np.float32) for k in ("obs", "z", "traj"))
+    assert obs.shape == (8, 10, 3) and traj.shape == (8, 20, 3)
+    got = session(trained / "generator.onnx").run(None, {"obs": obs, "z": z})[0]
+    np.testing.assert_allclose(got, np.array(o["pred"]), **tol)
+    got_enc = session(trained / "encoder.onnx").run(None, {"obs": obs})
+    for name, v in zip(ENC_OUT, got_enc, strict=True):
+        np.testing.assert_allclose(v, np.array(o[name]), **tol)
+    score = session(trained / "discriminator.onnx").run(None, {"traj": traj})[0]
+    np.testing.assert_allclose(score, np.array(o["score"]), **tol)
+
+
+def test_every_graph_carries_the_metadata(trained: Path) -> None:
+    best = torch.load(trained / "best.pt", weights_only=True)
+    for role in ("generator", "encoder", "decoder", "discriminator"):
+        path = trained / f"{role}.onnx"
+        assert path.stat().st_size < 5_000_000
+        props = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+        assert set(KEYS) <= set(props), set(KEYS) - set(props)
+        assert props["touchdown.format"] == FORMAT and props["touchdown.role"] == role
+        assert props["dt"] == "1" and props["frame"] == "site-enu" and props["mode"] == "pad"
+        assert props["noise_dim"] == "4" and float(props["noise_scale"]) == 1.0
+        assert len(json.loads(props["val_ade"])) == 10
+        assert len(json.loads(props["val_ade_single"])) == 10
+        assert len(json.loads(props["split"])["val_flights"]) == 16
+        assert GanConfig.from_json(json.loads(props["config"])) == small("pad")
+        assert props["epoch"] == str(best["epoch"])  # the exported epoch is the best one
+        assert Normalization.from_json(json.loads(props["normalization"]))
+    assert (trained / "MODEL.md").read_text().startswith("# GAN model")

@@ -1,0 +1,237 @@
+"""The landing-trajectory GAN (Xiang et al., AIAA SciTech 2023; Social-GAN style, one agent).
+
+Both networks take RAW coordinates in the site frame (ENU, the landing pad at the origin): the
+per-dataset scaling lives inside forward() as buffers, so an exported ONNX graph needs no pre- or
+post-processing.
+
+- Generator: per-step Linear embedding of the observed displacements -> LSTM encoder -> its final
+  hidden state concatenated with noise (z ~ N(0,1) passed in, times `noise_scale`) -> MLP -> the
+  initial hidden state of an LSTM decoder that rolls out 10 steps, each fed the embedding of its
+  own last predicted displacement; Linear(H->3) gives displacements, summed from the last observed
+  point. Output: 10 absolute points.
+- Discriminator: the same kind of encoder over the 19 steps of a 20-point trajectory, then an MLP
+  to one logit ("real" high).
+- mode "paper": every step's input is its displacement only (translation-invariant, as the
+  authors'). mode "pad": each step also carries its position relative to the pad (the frame
+  origin), so the model can know where it is going.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from typing import Any, Literal, cast
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from torch import Tensor, nn
+
+HORIZON = 10
+Mode = Literal["pad", "paper"]
+MODES: tuple[Mode, ...] = ("pad", "paper")
+
+
+@dataclass(frozen=True)
+class GanConfig:
+    """Sizes of both networks. The defaults are the paper's (embedding 32, hidden 128, noise 8)."""
+
+    embedding: int = 32
+    hidden: int = 128
+    noise_dim: int = 8
+    # The authors multiply their noise by 10; with our normalised inputs 1 is the natural scale.
+    noise_scale: float = 1.0
+    # Hidden widths of the generator's context MLP ([H + D] -> gen_mlp... -> H).
+    gen_mlp: tuple[int, ...] = (64,)
+    # Hidden widths of the discriminator's classifier ([H] -> dis_mlp... -> 1).
+    dis_mlp: tuple[int, ...] = (64,)
+    mode: Mode = "pad"
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, not {self.mode!r}")
+        if min(self.embedding, self.hidden, self.noise_dim, *self.gen_mlp, *self.dis_mlp) < 1:
+            raise ValueError("every size must be >= 1")
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["gen_mlp"] = list(self.gen_mlp)
+        d["dis_mlp"] = list(self.dis_mlp)
+        return d
+
+    @staticmethod
+    def from_json(d: dict[str, Any]) -> GanConfig:
+        return GanConfig(
+            embedding=int(d["embedding"]),
+            hidden=int(d["hidden"]),
+            noise_dim=int(d["noise_dim"]),
+            noise_scale=float(d["noise_scale"]),
+            gen_mlp=tuple(int(v) for v in d["gen_mlp"]),
+            dis_mlp=tuple(int(v) for v in d["dis_mlp"]),
+            mode=cast(Mode, d["mode"]),
+        )
+
+
+@dataclass(frozen=True)
+class Normalization:
+    """Per-axis scales the networks divide their inputs by (and multiply their outputs by).
+
+    Scales only, no offsets: the pad mode relies on the pad staying at the origin. RMS rather than
+    std, so a dataset that always moves one way (descent) keeps its magnitude.
+    """
+
+    disp_scale: tuple[float, float, float]
+    pos_scale: tuple[float, float, float]
+
+    @staticmethod
+    def from_data(trajs: npt.NDArray[np.float64]) -> Normalization:
+        """RMS per axis of the 19 steps and of the 20 positions of the training trajectories."""
+        if trajs.ndim != 3 or trajs.shape[1:] != (2 * HORIZON, 3) or len(trajs) == 0:
+            raise ValueError(f"need trajectories [N, 20, 3], got {trajs.shape}")
+        d = np.sqrt(np.mean(np.diff(trajs, axis=1) ** 2, axis=(0, 1)))
+        p = np.sqrt(np.mean(trajs**2, axis=(0, 1)))
+
+        # A constant axis (e.g. a flat simulated z) would divide by zero: leave it unscaled.
+        def fix(v: npt.NDArray[np.float64]) -> tuple[float, float, float]:
+            a = [float(x) if x > 1e-9 else 1.0 for x in v]
+            return (a[0], a[1], a[2])
+
+        return Normalization(fix(d), fix(p))
+
+    def to_json(self) -> dict[str, list[float]]:
+        return {"disp_scale": list(self.disp_scale), "pos_scale": list(self.pos_scale)}
+
+    @staticmethod
+    def from_json(d: dict[str, Any]) -> Normalization:
+        ds = [float(v) for v in d["disp_scale"]]
+        ps = [float(v) for v in d["pos_scale"]]
+        return Normalization((ds[0], ds[1], ds[2]), (ps[0], ps[1], ps[2]))
+
+    def dumps(self) -> str:
+        return json.dumps(self.to_json())
+
+
+def mlp(dims: list[int]) -> nn.Sequential:
+    """Linear layers with ReLU between them (none after the last: it feeds an LSTM state/logit)."""
+    layers: list[nn.Module] = []
+    for i in range(len(dims) - 1):
+        layers.append(nn.Linear(dims[i], dims[i + 1]))
+        if i < len(dims) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class _Scaled(nn.Module):
+    """Holds the normalisation as buffers (saved in the state dict, constants in ONNX)."""
+
+    disp_scale: Tensor
+    pos_scale: Tensor
+
+    def __init__(self, cfg: GanConfig, norm: Normalization) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.norm = norm
+        self.register_buffer("disp_scale", torch.tensor(norm.disp_scale, dtype=torch.float32))
+        self.register_buffer("pos_scale", torch.tensor(norm.pos_scale, dtype=torch.float32))
+        self.in_dim = 3 if cfg.mode == "paper" else 6
+
+    def features(self, disp: Tensor, pos: Tensor) -> Tensor:
+        """One step's input from its raw displacement and the raw point it reaches (..., 3)."""
+        d = disp / self.disp_scale
+        if self.cfg.mode == "paper":
+            return d
+        return torch.cat([d, pos / self.pos_scale], dim=-1)
+
+    def steps(self, points: Tensor) -> Tensor:
+        """[B, T, 3] points -> [B, T-1, in_dim] step inputs."""
+        return self.features(points[:, 1:] - points[:, :-1], points[:, 1:])
+
+
+class Generator(_Scaled):
+    """obs [B, 10, 3] (raw), z [B, noise_dim] ~ N(0, 1) -> pred [B, 10, 3] (raw, absolute)."""
+
+    def __init__(self, cfg: GanConfig, norm: Normalization) -> None:
+        super().__init__(cfg, norm)
+        e, h = cfg.embedding, cfg.hidden
+        self.enc_embed = nn.Linear(self.in_dim, e)
+        self.encoder = nn.LSTM(e, h, batch_first=True)
+        self.context = mlp([h + cfg.noise_dim, *cfg.gen_mlp, h])
+        self.dec_embed = nn.Linear(self.in_dim, e)
+        self.decoder = nn.LSTM(e, h, batch_first=True)
+        self.head = nn.Linear(h, 3)
+
+    def encode(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """What the decoder needs: (h [B, H] the encoder's final hidden state, last_point [B, 3]
+        the last observed point, last_disp [B, 3] the last observed displacement), all raw units
+        except h."""
+        _, (h, _) = self.encoder(self.enc_embed(self.steps(obs)))
+        hid: Tensor = h[0]
+        return hid, obs[:, -1], obs[:, -1] - obs[:, -2]
+
+    def rollout(
+        self, h: Tensor, last_point: Tensor, last_disp: Tensor, z: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """(pred [B, 10, 3] raw absolute points, the same steps normalised [B, 10, 3])."""
+        ctx: Tensor = self.context(torch.cat([h, z * self.cfg.noise_scale], dim=1))
+        state = (ctx.unsqueeze(0), torch.zeros_like(ctx).unsqueeze(0))
+        disp, pos = last_disp, last_point
+        points: list[Tensor] = []
+        steps: list[Tensor] = []
+        # Unrolled on purpose: each step's input is the previous output, and ONNX export of a
+        # Python loop gives 10 LSTM nodes that share one set of weights.
+        for _ in range(HORIZON):
+            x = self.dec_embed(self.features(disp, pos)).unsqueeze(1)
+            out, state = self.decoder(x, state)
+            step: Tensor = self.head(out[:, 0])
+            disp = step * self.disp_scale
+            pos = pos + disp
+            steps.append(step)
+            points.append(pos)
+        return torch.stack(points, dim=1), torch.stack(steps, dim=1)
+
+    def decode(self, h: Tensor, last_point: Tensor, last_disp: Tensor, z: Tensor) -> Tensor:
+        return self.rollout(h, last_point, last_disp, z)[0]
+
+    def forward(self, obs: Tensor, z: Tensor) -> Tensor:
+        return self.decode(*self.encode(obs), z)
+
+
+class Discriminator(_Scaled):
+    """traj [B, 20, 3] (raw) -> score [B], a logit: real trajectories score high."""
+
+    def __init__(self, cfg: GanConfig, norm: Normalization) -> None:
+        super().__init__(cfg, norm)
+        self.embed = nn.Linear(self.in_dim, cfg.embedding)
+        self.encoder = nn.LSTM(cfg.embedding, cfg.hidden, batch_first=True)
+        self.classifier = mlp([cfg.hidden, *cfg.dis_mlp, 1])
+
+    def forward(self, traj: Tensor) -> Tensor:
+        _, (h, _) = self.encoder(self.embed(self.steps(traj)))
+        score: Tensor = self.classifier(h[0])
+        return score[:, 0]
+
+
+class Encoder(nn.Module):
+    """The generator's first half, for export: obs -> (h, last_point, last_disp)."""
+
+    def __init__(self, g: Generator) -> None:
+        super().__init__()
+        self.g = g
+
+    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        return self.g.encode(obs)
+
+
+class Decoder(nn.Module):
+    """The generator's second half, for export: (h, last_point, last_disp, z) -> pred."""
+
+    def __init__(self, g: Generator) -> None:
+        super().__init__()
+        self.g = g
+
+    def forward(self, h: Tensor, last_point: Tensor, last_disp: Tensor, z: Tensor) -> Tensor:
+        return self.g.decode(h, last_point, last_disp, z)
+
+
+def n_params(m: nn.Module) -> int:
+    return sum(p.numel() for p in m.parameters())

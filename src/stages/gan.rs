@@ -1,0 +1,203 @@
+//! Stage `gan`: the paper's generator, through ONNX Runtime, batched across vehicles.
+//!
+//! Windows are collected for up to `max_wait_ms` or `max_batch` windows, whichever comes first;
+//! the encoder runs once on the batch and the decoder once on `samples` noise draws of every
+//! window (seeded per window, so batching does not change the result). Each prediction carries the samples and their mean as the point prediction.
+//! Build fails at once if ONNX Runtime's library is missing, the model's interface or metadata
+//! is wrong, or its dt differs from the window stage's. Windows that are non-finite or of another
+//! dt or frame are dropped and counted. End of input: answers what is batched, then ends.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use serde::Deserialize;
+use tracing::info;
+
+use crate::bus::Topic;
+use crate::component::{BuildError, Component, ComponentError};
+use crate::gan::{Generator, window_noise};
+use crate::msg::{Message, Prediction, Window, now_ns};
+use crate::pipeline::BuildCx;
+use crate::runtime::{Io, Recv};
+use crate::stages::gmr::{refuse, window_dt};
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GanConfig {
+    /// Model directory (encoder.onnx, decoder.onnx); relative to the pipeline file.
+    pub model: PathBuf,
+    /// Noise samples per window.
+    #[serde(default = "default_samples")]
+    pub samples: usize,
+    #[serde(default)]
+    pub seed: u64,
+    /// Most windows in one batch.
+    #[serde(default = "default_max_batch")]
+    pub max_batch: usize,
+    /// Longest a window waits for others to join its batch, milliseconds.
+    #[serde(default = "default_max_wait_ms")]
+    pub max_wait_ms: f64,
+    /// ONNX Runtime intra-op threads.
+    #[serde(default = "default_threads")]
+    pub threads: usize,
+}
+
+fn default_samples() -> usize {
+    20
+}
+fn default_max_batch() -> usize {
+    64
+}
+fn default_max_wait_ms() -> f64 {
+    2.0
+}
+fn default_threads() -> usize {
+    1
+}
+
+impl GanConfig {
+    pub fn problems(&self, cx: &crate::pipeline::CheckCx) -> Vec<String> {
+        let mut out = Vec::new();
+        let dir = cx.resolve(&self.model);
+        for f in ["encoder.onnx", "decoder.onnx"] {
+            if !dir.join(f).is_file() {
+                out.push(format!("model {} has no {f}", dir.display()));
+            }
+        }
+        if self.samples == 0 {
+            out.push("samples must be >= 1".into());
+        }
+        if self.max_batch == 0 {
+            out.push("max_batch must be >= 1".into());
+        }
+        if self.max_wait_ms.is_nan() || self.max_wait_ms < 0.0 {
+            out.push(format!("max_wait_ms = {} must be >= 0", self.max_wait_ms));
+        }
+        out
+    }
+
+    pub fn build(&self, cx: &BuildCx) -> Result<GanStage, BuildError> {
+        let model_name = match &cx.entry.output {
+            Some(Topic::Prediction { model }) => model.clone(),
+            _ => {
+                return Err(BuildError::Invalid(
+                    "gan needs output = \"prediction/<model>\"".into(),
+                ));
+            }
+        };
+        let dir = cx.resolve(&self.model);
+        let generator =
+            Generator::open(&dir, self.threads).map_err(|e| BuildError::Invalid(e.to_string()))?;
+        let dt = window_dt(cx)?;
+        match generator.dt {
+            None => {
+                return Err(BuildError::Invalid(format!(
+                    "model {} was trained on windows without a fixed time step; it cannot run on live windows",
+                    dir.display()
+                )));
+            }
+            Some(m) if (m - dt).abs() > 1e-9 => {
+                return Err(BuildError::Invalid(format!(
+                    "model {} has dt = {m} s but the window stage feeding this stage has dt = {dt} s",
+                    dir.display()
+                )));
+            }
+            Some(_) => {}
+        }
+        info!(model = %dir.display(), noise_dim = generator.noise_dim, "gan model loaded");
+        Ok(GanStage {
+            cfg: self.clone(),
+            generator,
+            model_name,
+        })
+    }
+}
+
+pub struct GanStage {
+    cfg: GanConfig,
+    generator: Generator,
+    model_name: String,
+}
+
+impl GanStage {
+    fn answer(&mut self, io: &mut Io, batch: &mut Vec<Window>) -> Result<(), ComponentError> {
+        if batch.is_empty() {
+            return Ok(());
+        }
+        let obs: Vec<_> = batch.iter().map(|w| w.points).collect();
+        let (k, d) = (self.cfg.samples, self.generator.noise_dim);
+        let z: Vec<f32> = batch
+            .iter()
+            .flat_map(|w| window_noise(self.cfg.seed, &w.vehicle, w.seq, k, d))
+            .collect();
+        let out = self
+            .generator
+            .predict(&obs, &z, k)
+            .map_err(|e| ComponentError::Failed(e.to_string()))?;
+        let now = now_ns();
+        for (w, s) in batch.drain(..).zip(out) {
+            let p = Prediction {
+                site: w.site,
+                vehicle: w.vehicle,
+                frame: w.frame,
+                model: self.model_name.clone(),
+                model_version: self.generator.version.clone(),
+                window_seq: w.seq,
+                t_last_ns: w.t_last_ns,
+                dt: w.dt,
+                points: s.mean,
+                samples: Some(s.samples),
+                cov: None,
+                window_created_ns: w.created_ns,
+                predicted_ns: now,
+            };
+            io.publish(&p.vehicle.clone(), &p)?;
+        }
+        Ok(())
+    }
+}
+
+impl Component for GanStage {
+    fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
+        let dt = self.generator.dt.unwrap_or(f64::NAN);
+        let frame = self.generator.frame.clone();
+        let wait = Duration::from_secs_f64(self.cfg.max_wait_ms / 1e3);
+        let mut batch: Vec<Window> = Vec::with_capacity(self.cfg.max_batch);
+        let mut first_at = Instant::now();
+        loop {
+            // Without a batch, wait for input as long as it takes; with one, until its deadline.
+            let deadline = if batch.is_empty() {
+                Instant::now() + Duration::from_secs(3600)
+            } else {
+                first_at + wait
+            };
+            match io.recv_until(deadline) {
+                Recv::Msg(m) => {
+                    let w = match Window::decode(&m.payload) {
+                        Ok(w) => w,
+                        Err(e) => {
+                            io.drop_msg("malformed", e);
+                            continue;
+                        }
+                    };
+                    if let Some((reason, detail)) = refuse(&w, dt, &frame) {
+                        io.drop_msg(reason, detail);
+                        continue;
+                    }
+                    if batch.is_empty() {
+                        first_at = Instant::now();
+                    }
+                    batch.push(w);
+                    if batch.len() >= self.cfg.max_batch {
+                        self.answer(io, &mut batch)?;
+                    }
+                }
+                Recv::Timeout => self.answer(io, &mut batch)?,
+                Recv::End => {
+                    self.answer(io, &mut batch)?;
+                    return Ok(());
+                }
+            }
+        }
+    }
+}
