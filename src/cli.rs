@@ -89,6 +89,17 @@ pub enum Command {
         /// GMR model file, for --model gmr.
         #[arg(long)]
         gmr_model: Option<PathBuf>,
+        /// GAN model directory, for --model gan.
+        #[arg(long)]
+        gan_model: Option<PathBuf>,
+        /// GAN noise samples per trajectory.
+        #[arg(long, default_value_t = 20)]
+        samples: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Print the paper's Table 1 columns (GAN, GMR) beside ours.
+        #[arg(long)]
+        paper: bool,
         #[arg(long, value_enum, default_value = "markdown")]
         format: Format,
     },
@@ -113,6 +124,7 @@ pub enum Command {
 pub enum EvalModel {
     Cv,
     Gmr,
+    Gan,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -188,6 +200,24 @@ pub enum BenchCommand {
         out: PathBuf,
         #[command(flatten)]
         args: PipelineArgs,
+    },
+    /// GAN stage throughput: encoder once per window, decoder on K samples each, one thread,
+    /// beside ONNX Runtime from Python running the full generator K times per window.
+    Gan {
+        #[arg(long)]
+        model: PathBuf,
+        /// Window file whose observed halves are the inputs.
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, default_value_t = 20)]
+        samples: usize,
+        #[arg(long, value_delimiter = ',', default_value = "1,64,1024")]
+        batch: Vec<usize>,
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Python with onnxruntime, to measure it side by side (skipped if not given).
+        #[arg(long)]
+        python: Option<PathBuf>,
     },
     /// GMR prediction time per window, one at a time and in batches, beside the Python `gmr`
     /// package on the same model and windows.

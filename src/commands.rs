@@ -277,3 +277,91 @@ pub fn bench_gmr(
     }
     Ok(())
 }
+
+pub fn bench_gan(
+    dir: &Path,
+    data: &Path,
+    k: usize,
+    batches: &[usize],
+    repeat: usize,
+    python: Option<&Path>,
+) -> Result<()> {
+    let mut g = touchdown::gan::Generator::open(dir, 1)?;
+    let trajs = touchdown::data::read_windows(data)?;
+    let obs: Vec<_> = trajs.iter().map(|t| split(t).0).collect();
+    if obs.is_empty() || repeat == 0 || k == 0 || batches.contains(&0) {
+        bail!("need windows, --samples >= 1, --repeat >= 1 and batch sizes >= 1");
+    }
+    let mut rows = Vec::new();
+    for &b in batches {
+        let n = (b * (2048 / b).max(1)).max(b);
+        let inputs: Vec<_> = (0..n).map(|i| obs[i % obs.len()]).collect();
+        let z: Vec<f32> = (0..n)
+            .flat_map(|i| touchdown::gan::window_noise(0, "bench", i as u64, k, g.noise_dim))
+            .collect();
+        let per = k * g.noise_dim;
+        let mut per_window = Vec::new();
+        for _ in 0..repeat {
+            let t = Instant::now();
+            for (c, chunk) in inputs.chunks(b).enumerate() {
+                std::hint::black_box(g.predict(
+                    chunk,
+                    &z[c * b * per..(c * b + chunk.len()) * per],
+                    k,
+                )?);
+            }
+            per_window.push(t.elapsed().as_secs_f64() / n as f64);
+        }
+        rows.push((b, median(per_window)));
+    }
+    let py: Option<serde_json::Value> = match python {
+        None => None,
+        Some(py) => {
+            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/gan_bench.py");
+            let b: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
+            let out = std::process::Command::new(py)
+                .arg(&script)
+                .arg(dir.join("generator.onnx"))
+                .arg(data)
+                .args([
+                    "--samples",
+                    &k.to_string(),
+                    "--batch",
+                    &b.join(","),
+                    "--repeat",
+                    &repeat.to_string(),
+                ])
+                .output()
+                .with_context(|| format!("running {}", script.display()))?;
+            if !out.status.success() {
+                bail!(
+                    "{} failed: {}",
+                    script.display(),
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            Some(serde_json::from_slice(&out.stdout)?)
+        }
+    };
+    println!(
+        "GAN, {} (K = {k} samples a window, one thread), median of {repeat} runs:\n",
+        dir.display()
+    );
+    println!(
+        "| batch (windows) | touchdown: µs a window | windows/s | Python ORT, K full generator runs: µs a window | ratio |"
+    );
+    println!("|---|---|---|---|---|");
+    for (b, rust) in rows {
+        match py.as_ref().and_then(|v| v[b.to_string()].as_f64()) {
+            Some(p) => println!(
+                "| {b} | {:.1} | {:.0} | {:.1} | {:.1}x |",
+                rust * 1e6,
+                1.0 / rust,
+                p * 1e6,
+                p / rust
+            ),
+            None => println!("| {b} | {:.1} | {:.0} | – | – |", rust * 1e6, 1.0 / rust),
+        }
+    }
+    Ok(())
+}

@@ -121,3 +121,144 @@ mod tests {
         assert_eq!(e.ade.n, 2);
     }
 }
+
+/// The paper's Table 1 (Xiang et al. 2023), per point: (GAN mean, std, GMR mean, std), on its
+/// 100 evaluation trajectories per dataset (a split not in ../shared/data).
+pub const PAPER_TABLE1: [(&str, [(f64, f64, f64, f64); HORIZON]); 3] = [
+    (
+        "vertical",
+        [
+            (7.13, 2.13, 8.61, 3.53),
+            (9.11, 4.2, 11.12, 4.87),
+            (10.83, 4.96, 12.49, 5.52),
+            (12.11, 5.56, 14.04, 5.73),
+            (12.99, 5.92, 14.3, 5.81),
+            (13.44, 6.32, 14.19, 5.67),
+            (14.79, 6.76, 13.99, 5.69),
+            (15.06, 7.09, 12.52, 5.81),
+            (15.02, 6.97, 10.92, 4.07),
+            (14.88, 8.41, 9.0, 3.69),
+        ],
+    ),
+    (
+        "linear",
+        [
+            (5.01, 2.25, 6.17, 2.51),
+            (7.31, 3.44, 9.1, 3.86),
+            (8.93, 4.55, 10.05, 4.5),
+            (10.4, 5.33, 11.28, 5.19),
+            (11.88, 6.12, 11.72, 5.25),
+            (12.67, 6.4, 12.57, 6.13),
+            (14.07, 6.51, 12.45, 5.69),
+            (14.97, 7.68, 12.27, 5.41),
+            (16.04, 8.53, 11.46, 5.62),
+            (17.01, 8.97, 10.93, 5.72),
+        ],
+    ),
+    (
+        "real",
+        [
+            (0.10, 0.05, 0.15, 0.06),
+            (0.11, 0.04, 0.18, 0.07),
+            (0.11, 0.03, 0.22, 0.09),
+            (0.12, 0.03, 0.23, 0.12),
+            (0.13, 0.04, 0.23, 0.09),
+            (0.14, 0.04, 0.23, 0.11),
+            (0.15, 0.05, 0.23, 0.1),
+            (0.14, 0.06, 0.24, 0.1),
+            (0.14, 0.07, 0.21, 0.16),
+            (0.18, 0.08, 0.24, 0.21),
+        ],
+    ),
+];
+
+/// The paper's GAN and GMR columns for the dataset a path names (vertical, linear or real).
+pub fn paper_columns(path: &Path) -> Option<Vec<ModelEval>> {
+    let p = path.to_string_lossy();
+    let (_, rows) = PAPER_TABLE1.iter().find(|(name, _)| p.contains(name))?;
+    let col = |name: &str, f: &dyn Fn(&(f64, f64, f64, f64)) -> (f64, f64)| {
+        let per_point: Vec<MeanStd> = rows
+            .iter()
+            .map(|r| f(r))
+            .map(|(mean, std)| MeanStd { mean, std, n: 100 })
+            .collect();
+        let mean = per_point.iter().map(|m| m.mean).sum::<f64>() / HORIZON as f64;
+        ModelEval {
+            model: name.to_string(),
+            fde: per_point[HORIZON - 1],
+            ade: MeanStd {
+                mean,
+                std: f64::NAN,
+                n: 100,
+            },
+            per_point,
+        }
+    };
+    Some(vec![
+        col("paper GAN", &|r| (r.0, r.1)),
+        col("paper GMR", &|r| (r.2, r.3)),
+    ])
+}
+
+/// Per-point errors of one model from per-trajectory point predictions.
+fn columns(name: &str, trajs: &[Trajectory], preds: &[[Point; HORIZON]]) -> ModelEval {
+    let mut errors: Vec<Vec<f64>> = (0..HORIZON)
+        .map(|_| Vec::with_capacity(trajs.len()))
+        .collect();
+    let mut ade = Vec::with_capacity(trajs.len());
+    for (t, p) in trajs.iter().zip(preds) {
+        let (_, fut) = split(t);
+        let e: Vec<f64> = (0..HORIZON).map(|k| dist(&p[k], &fut[k])).collect();
+        ade.push(e.iter().sum::<f64>() / HORIZON as f64);
+        for (k, v) in e.into_iter().enumerate() {
+            errors[k].push(v);
+        }
+    }
+    let per_point: Vec<MeanStd> = errors.iter().map(|e| MeanStd::of(e)).collect();
+    ModelEval {
+        model: name.to_string(),
+        fde: per_point[HORIZON - 1],
+        per_point,
+        ade: MeanStd::of(&ade),
+    }
+}
+
+/// The GAN on window files, three ways: the mean of `k` samples (our point prediction), one
+/// sample (the paper's protocol), and the best of `k` by ADE (Social-GAN's minADE@k).
+pub fn evaluate_gan(
+    trajs: &[Trajectory],
+    g: &mut crate::gan::Generator,
+    k: usize,
+    seed: u64,
+) -> Result<Vec<ModelEval>, crate::onnx::OnnxError> {
+    let mut mean = Vec::with_capacity(trajs.len());
+    let mut single = Vec::with_capacity(trajs.len());
+    let mut best = Vec::with_capacity(trajs.len());
+    for (c, chunk) in trajs.chunks(256).enumerate() {
+        let obs: Vec<[Point; HORIZON]> = chunk.iter().map(|t| split(t).0).collect();
+        let z: Vec<f32> = (0..chunk.len())
+            .flat_map(|i| {
+                crate::gan::window_noise(seed, "eval", (c * 256 + i) as u64, k, g.noise_dim)
+            })
+            .collect();
+        for (t, s) in chunk.iter().zip(g.predict(&obs, &z, k)?) {
+            let (_, fut) = split(t);
+            let ade =
+                |p: &[Point; HORIZON]| (0..HORIZON).map(|j| dist(&p[j], &fut[j])).sum::<f64>();
+            let b = s
+                .samples
+                .iter()
+                .min_by(|a, b| ade(a).total_cmp(&ade(b)))
+                .copied()
+                .unwrap_or(s.mean);
+            mean.push(s.mean);
+            single.push(s.samples[0]);
+            best.push(b);
+        }
+    }
+    Ok(vec![
+        columns(&format!("gan (mean of {k})"), trajs, &mean),
+        columns("gan (1 sample)", trajs, &single),
+        columns(&format!("gan minADE@{k}"), trajs, &best),
+    ])
+}

@@ -138,6 +138,17 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Fit { what } => commands::fit(what),
         Command::Bench {
             what:
+                BenchCommand::Gan {
+                    model,
+                    data,
+                    samples,
+                    batch,
+                    repeat,
+                    python,
+                },
+        } => commands::bench_gan(&model, &data, samples, &batch, repeat, python.as_deref()),
+        Command::Bench {
+            what:
                 BenchCommand::Gmr {
                     model,
                     data,
@@ -151,6 +162,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             models,
             cv_history,
             gmr_model,
+            gan_model,
+            samples,
+            seed,
+            paper,
             format,
         } => {
             if !(1..10).contains(&cv_history) {
@@ -168,10 +183,26 @@ fn dispatch(cli: Cli) -> Result<()> {
                             .context("--model gmr needs --gmr-model FILE")?;
                         predictors.push(Box::new(touchdown::gmr::model::GmrModel::load(path)?));
                     }
+                    EvalModel::Gan => {}
                 }
             }
+            let mut gan = match (models.contains(&EvalModel::Gan), gan_model.as_deref()) {
+                (false, _) => None,
+                (true, None) => bail!("--model gan needs --gan-model DIR"),
+                (true, Some(dir)) => Some(touchdown::gan::Generator::open(dir, 1)?),
+            };
             for path in &data {
-                let (n, evals) = touchdown::eval::evaluate_file(path, &predictors)?;
+                let (n, mut evals) = touchdown::eval::evaluate_file(path, &predictors)?;
+                if let Some(g) = gan.as_mut() {
+                    let trajs = touchdown::data::read_windows(path)?;
+                    evals.extend(touchdown::eval::evaluate_gan(&trajs, g, samples, seed)?);
+                }
+                if paper {
+                    evals.extend(
+                        touchdown::eval::paper_columns(path)
+                            .context("--paper: the path names none of vertical, linear, real")?,
+                    );
+                }
                 match format {
                     touchdown::report::render::Format::Json => {
                         println!(

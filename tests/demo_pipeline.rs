@@ -74,10 +74,20 @@ fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_giv
         );
         *per_model.entry(pr.model.as_str()).or_default() += 1;
     }
-    // Both models answered every window; GMR also gave a covariance per point.
+    // Every model answered every window; GMR also gave a covariance per point, the GAN samples.
     assert_eq!(
         per_model,
-        BTreeMap::from([("cv", windows.len()), ("gmr", windows.len())])
+        BTreeMap::from([
+            ("cv", windows.len()),
+            ("gan", windows.len()),
+            ("gmr", windows.len())
+        ])
+    );
+    assert!(
+        predictions
+            .iter()
+            .filter(|p| p.model == "gan")
+            .all(|p| p.samples.as_ref().is_some_and(|s| s.len() == 20))
     );
     assert!(
         predictions
@@ -88,7 +98,7 @@ fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_giv
 
     // The report's numbers equal an independent recomputation from the raw flights.
     let report = compute(out.path(), 3).unwrap();
-    assert_eq!(report.models.len(), 2);
+    assert_eq!(report.models.len(), 3);
     let cv = report.models.iter().find(|m| m.model == "cv").unwrap();
     let raw: HashMap<&str, Vec<(i64, [f64; 3])>> = flights
         .flights

@@ -40,11 +40,11 @@ fn stages_in_separate_processes_predict_exactly_what_one_process_does() {
     touchdown::runtime::run(&common::demo(one.path(), &[]), None).unwrap();
 
     let many = tempfile::tempdir().unwrap();
-    let ports: Vec<u16> = (0..5).map(|_| free_port()).collect();
+    let ports: Vec<u16> = (0..6).map(|_| free_port()).collect();
     let site = format!("mp{}", ports[0]);
     // Start consumers first, producers last, each connected to every process started before it;
     // the liveliness handshake makes the order irrelevant, so it is reversed for one of them.
-    let order = ["parquet", "cv", "gmr", "window", "replay"];
+    let order = ["parquet", "cv", "gmr", "gan", "window", "replay"];
     let mut procs = Vec::new();
     for (i, id) in order.iter().enumerate() {
         let mut cmd = Command::new(bin());
@@ -72,8 +72,19 @@ fn stages_in_separate_processes_predict_exactly_what_one_process_does() {
     assert!(a.len() > 1000);
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     for (k, pa) in &a {
-        assert_eq!(pa.points, b[k].points, "prediction {k:?} differs");
-        assert_eq!(pa.cov, b[k].cov, "covariance of {k:?} differs");
+        if k.0 == "gan" {
+            // Same noise per window, but batches form differently across processes, and ONNX
+            // Runtime's float32 kernels may round differently by batch size: equal to 1e-5 m.
+            for (p, q) in pa.points.iter().flatten().zip(b[k].points.iter().flatten()) {
+                assert!(
+                    (p - q).abs() < 1e-5,
+                    "gan prediction {k:?} differs: {p} vs {q}"
+                );
+            }
+        } else {
+            assert_eq!(pa.points, b[k].points, "prediction {k:?} differs");
+            assert_eq!(pa.cov, b[k].cov, "covariance of {k:?} differs");
+        }
     }
     let pa: Vec<Position> = read_table(one.path()).unwrap();
     let pb: Vec<Position> = read_table(many.path()).unwrap();

@@ -64,7 +64,7 @@ fn python_client_decodes_live_predictions_and_pyarrow_duckdb_read_the_parquet_af
         let msg = &l["msg"];
         let vehicle = msg["vehicle"].as_str().unwrap();
         let model = msg["model"].as_str().unwrap();
-        assert!(model == "cv" || model == "gmr", "{model}");
+        assert!(["cv", "gmr", "gan"].contains(&model), "{model}");
         assert_eq!(
             l["key"].as_str().unwrap(),
             format!("touchdown/{site}/prediction/{model}/{vehicle}")
@@ -99,7 +99,10 @@ fn python_client_decodes_live_predictions_and_pyarrow_duckdb_read_the_parquet_af
     let predictions: Vec<Prediction> = read_table(&data).unwrap();
     assert_eq!(positions.len() as u64, sent["replay"]);
     assert_eq!(windows.len() as u64, sent["window"]);
-    assert_eq!(predictions.len() as u64, sent["cv"] + sent["gmr"]);
+    assert_eq!(
+        predictions.len() as u64,
+        sent["cv"] + sent["gmr"] + sent["gan"]
+    );
     assert!(
         positions.len() < 28690,
         "SIGTERM came after the whole replay; the test proves nothing"
