@@ -109,22 +109,12 @@ pub fn markdown(path: &Path, n: usize, evals: &[ModelEval]) -> String {
     )
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn cv_is_exact_on_straight_lines() {
-        let t: Trajectory = std::array::from_fn(|i| [i as f64, 2.0 * i as f64, 100.0 - i as f64]);
-        let e = evaluate(&[t, t], &Cv { history: 1 });
-        assert!(e.per_point.iter().all(|m| m.mean.abs() < 1e-12));
-        assert_eq!(e.ade.n, 2);
-    }
-}
-
 /// The paper's Table 1 (Xiang et al. 2023), per point: (GAN mean, std, GMR mean, std), on its
 /// 100 evaluation trajectories per dataset (a split not in ../shared/data).
-pub const PAPER_TABLE1: [(&str, [(f64, f64, f64, f64); HORIZON]); 3] = [
+/// One row of the paper's Table 1: GAN mean, GAN std, GMR mean, GMR std.
+pub type PaperRow = (f64, f64, f64, f64);
+
+pub const PAPER_TABLE1: [(&str, [PaperRow; HORIZON]); 3] = [
     (
         "vertical",
         [
@@ -176,10 +166,10 @@ pub const PAPER_TABLE1: [(&str, [(f64, f64, f64, f64); HORIZON]); 3] = [
 pub fn paper_columns(path: &Path) -> Option<Vec<ModelEval>> {
     let p = path.to_string_lossy();
     let (_, rows) = PAPER_TABLE1.iter().find(|(name, _)| p.contains(name))?;
-    let col = |name: &str, f: &dyn Fn(&(f64, f64, f64, f64)) -> (f64, f64)| {
+    let col = |name: &str, f: &dyn Fn(&PaperRow) -> (f64, f64)| {
         let per_point: Vec<MeanStd> = rows
             .iter()
-            .map(|r| f(r))
+            .map(f)
             .map(|(mean, std)| MeanStd { mean, std, n: 100 })
             .collect();
         let mean = per_point.iter().map(|m| m.mean).sum::<f64>() / HORIZON as f64;
@@ -261,4 +251,17 @@ pub fn evaluate_gan(
         columns("gan (1 sample)", trajs, &single),
         columns(&format!("gan minADE@{k}"), trajs, &best),
     ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cv_is_exact_on_straight_lines() {
+        let t: Trajectory = std::array::from_fn(|i| [i as f64, 2.0 * i as f64, 100.0 - i as f64]);
+        let e = evaluate(&[t, t], &Cv { history: 1 });
+        assert!(e.per_point.iter().all(|m| m.mean.abs() < 1e-12));
+        assert_eq!(e.ade.n, 2);
+    }
 }
