@@ -167,6 +167,28 @@ impl Message for Prediction {
     const SCHEMA: &'static str = "touchdown.prediction.v1";
 }
 
+/// The discriminator's score of one trajectory: a window's observed points followed by a model's
+/// prediction, or by what really happened (`model = "truth"`). A logit: real scores high.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Score {
+    pub site: String,
+    pub vehicle: String,
+    /// Whose continuation was scored: a model name, or `truth`.
+    pub model: String,
+    /// Version of the discriminator.
+    pub scorer: String,
+    pub window_seq: u64,
+    pub t_last_ns: i64,
+    pub score: f64,
+    pub window_created_ns: i64,
+    pub scored_ns: i64,
+}
+
+impl Message for Score {
+    const SCHEMA: &'static str = "touchdown.score.v1";
+}
+
 /// End of stream from one producer on one topic, published on the topic's root key.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -14,6 +14,11 @@
 //! type = "window"               # src/stages/window.rs
 //! input = "position"
 //! output = "window"
+//! [[stages]]                   # a stage joining several topics lists them
+//! id = "score"
+//! type = "score"
+//! inputs = ["window", "prediction/cv"]
+//! output = "score"
 //! [[sinks]]
 //! id = "parquet"
 //! type = "parquet"              # src/sinks/parquet.rs
@@ -424,11 +429,12 @@ fn parse_entry(
     let mut output = None;
     match role {
         Role::Source => {}
-        Role::Stage => match take_str(&mut t, "input", &mut errs) {
+        // A stage takes `input = "topic"`, or `inputs = [...]` if it joins several.
+        Role::Stage if !t.contains_key("inputs") => match take_str(&mut t, "input", &mut errs) {
             Some(s) => inputs.extend(parse_topic(&s, "input", &mut errs)),
             None => errs.push("missing `input`".into()),
         },
-        Role::Sink => match t.remove("inputs") {
+        Role::Stage | Role::Sink => match t.remove("inputs") {
             Some(toml::Value::Array(a)) if !a.is_empty() => {
                 for v in a {
                     match v.as_str() {
@@ -479,6 +485,14 @@ fn parse_entry(
         ComponentConfig::Stage(c) => c.problems(cx),
         ComponentConfig::Sink(c) => c.problems(cx),
     });
+    if let ComponentConfig::Stage(c) = &config {
+        if inputs.len() > 1 && !c.joins() {
+            msgs.push(format!(
+                "type {type_name:?} takes one input, not {}",
+                inputs.len()
+            ));
+        }
+    }
     let entry = Entry {
         id,
         role,

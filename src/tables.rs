@@ -5,6 +5,7 @@
 //! | `position` | every position a source published | `schemas/parquet/position.v1.json` |
 //! | `window` | every window | `schemas/parquet/window.v1.json` |
 //! | `prediction` | every prediction of every model | `schemas/parquet/prediction.v1.json` |
+//! | `score` | every discriminator score | `schemas/parquet/score.v1.json` |
 //!
 //! Point lists are `fixed_size_list<double>[10]` columns `x`, `y`, `z` (oldest/nearest first).
 //! The schema files are checked against these definitions by a test.
@@ -19,7 +20,7 @@ use arrow_array::{
 use arrow_schema::{ArrowError, DataType, Field, Schema, SchemaRef};
 
 use crate::data::{f64_col, string_col};
-use crate::msg::{HORIZON, Point, Position, Prediction, Window};
+use crate::msg::{HORIZON, Point, Position, Prediction, Score, Window};
 
 /// A message kind stored as a Parquet table.
 pub trait Row: Sized + Send + 'static {
@@ -421,6 +422,73 @@ impl Row for Prediction {
     }
 }
 
+impl Row for Score {
+    const TABLE: &'static str = "score";
+
+    fn schema() -> SchemaRef {
+        Arc::new(Schema::new(vec![
+            utf8("site"),
+            utf8("vehicle"),
+            utf8("model"),
+            utf8("scorer"),
+            u64f("window_seq"),
+            i64f("t_last_ns"),
+            f64f("score"),
+            i64f("window_created_ns"),
+            i64f("scored_ns"),
+        ]))
+    }
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError> {
+        RecordBatch::try_new(
+            Self::schema(),
+            vec![
+                strings(rows.iter().map(|r| r.site.as_str())),
+                strings(rows.iter().map(|r| r.vehicle.as_str())),
+                strings(rows.iter().map(|r| r.model.as_str())),
+                strings(rows.iter().map(|r| r.scorer.as_str())),
+                u64s(rows.iter().map(|r| r.window_seq)),
+                i64s(rows.iter().map(|r| r.t_last_ns)),
+                f64s(rows.iter().map(|r| r.score)),
+                i64s(rows.iter().map(|r| r.window_created_ns)),
+                i64s(rows.iter().map(|r| r.scored_ns)),
+            ],
+        )
+    }
+
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+        let (site, vehicle, model, scorer) = (
+            string_col(b, "site")?,
+            string_col(b, "vehicle")?,
+            string_col(b, "model")?,
+            string_col(b, "scorer")?,
+        );
+        let (seq, t_last, score) = (
+            u64_col(b, "window_seq")?,
+            i64_col(b, "t_last_ns")?,
+            f64_col(b, "score")?,
+        );
+        let (wc, sc) = (i64_col(b, "window_created_ns")?, i64_col(b, "scored_ns")?);
+        Ok((0..b.num_rows())
+            .map(|i| Score {
+                site: site.value(i).to_string(),
+                vehicle: vehicle.value(i).to_string(),
+                model: model.value(i).to_string(),
+                scorer: scorer.value(i).to_string(),
+                window_seq: seq.value(i),
+                t_last_ns: t_last.value(i),
+                score: score.value(i),
+                window_created_ns: wc.value(i),
+                scored_ns: sc.value(i),
+            })
+            .collect())
+    }
+
+    fn wall_ns(&self) -> i64 {
+        self.scored_ns
+    }
+}
+
 /// A table's schema as the JSON of `schemas/parquet/<table>.v1.json`.
 pub fn schema_json(schema: &Schema) -> serde_json::Value {
     fn ty(dt: &DataType) -> serde_json::Value {
@@ -481,6 +549,7 @@ mod tests {
             (Position::TABLE, Position::schema()),
             (Window::TABLE, Window::schema()),
             (Prediction::TABLE, Prediction::schema()),
+            (Score::TABLE, Score::schema()),
         ] {
             let want = serde_json::json!({
                 "table": table,

@@ -96,6 +96,28 @@ fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_giv
             .all(|p| p.cov.as_ref().is_some_and(|c| c.len() == HORIZON))
     );
 
+    // The discriminator scored every prediction once, and the real future of every window that
+    // has one (those the report evaluates).
+    let scores: Vec<touchdown::msg::Score> = read_table(out.path()).unwrap();
+    let mut scored: BTreeMap<(&str, &str, u64), usize> = BTreeMap::new();
+    for s in &scores {
+        assert!(s.score.is_finite());
+        *scored
+            .entry((s.model.as_str(), s.vehicle.as_str(), s.window_seq))
+            .or_default() += 1;
+    }
+    assert!(
+        scored.values().all(|n| *n == 1),
+        "a trajectory was scored twice"
+    );
+    for pr in &predictions {
+        assert!(
+            scored.contains_key(&(pr.model.as_str(), pr.vehicle.as_str(), pr.window_seq)),
+            "{pr:?} not scored"
+        );
+    }
+    let truths = scored.keys().filter(|k| k.0 == "truth").count();
+
     // The report's numbers equal an independent recomputation from the raw flights.
     let report = compute(out.path(), 3).unwrap();
     assert_eq!(report.models.len(), 3);
@@ -139,6 +161,8 @@ fn demo_pipeline_writes_every_position_once_and_reports_what_a_recomputation_giv
     assert_eq!(cv.incomplete, incomplete);
     assert_eq!(cv.evaluated, windows.len() - incomplete);
     assert_eq!(cv.orphan, 0);
+    assert_eq!(truths, cv.evaluated);
+    assert_eq!(report.scores.len(), 4);
     for (k, (errs, have)) in errors.iter().zip(&cv.per_point).enumerate() {
         let m = touchdown::stats::MeanStd::of(errs);
         assert!(

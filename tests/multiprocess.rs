@@ -40,11 +40,11 @@ fn stages_in_separate_processes_predict_exactly_what_one_process_does() {
     touchdown::runtime::run(&common::demo(one.path(), &[]), None).unwrap();
 
     let many = tempfile::tempdir().unwrap();
-    let ports: Vec<u16> = (0..6).map(|_| free_port()).collect();
+    let ports: Vec<u16> = (0..7).map(|_| free_port()).collect();
     let site = format!("mp{}", ports[0]);
     // Start consumers first, producers last, each connected to every process started before it;
     // the liveliness handshake makes the order irrelevant, so it is reversed for one of them.
-    let order = ["parquet", "cv", "gmr", "gan", "window", "replay"];
+    let order = ["parquet", "score", "cv", "gmr", "gan", "window", "replay"];
     let mut procs = Vec::new();
     for (i, id) in order.iter().enumerate() {
         let mut cmd = Command::new(bin());

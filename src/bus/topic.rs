@@ -7,7 +7,7 @@
 //! | a subscription to a topic | `touchdown/<site>/<topic>/**` (matches the root too) |
 //! | a component's liveliness token | `touchdown/<site>/health/<component>` |
 //!
-//! `<topic>` is `position`, `window` or `prediction/<model>`. Keeping end-of-stream on the
+//! `<topic>` is `position`, `window`, `prediction/<model>` or `score`. Keeping end-of-stream on the
 //! topic's root means one subscription, and so one ordered queue, carries both the data and
 //! the end of it.
 
@@ -25,6 +25,7 @@ pub enum Topic {
     Position,
     Window,
     Prediction { model: String },
+    Score,
 }
 
 impl Topic {
@@ -34,6 +35,7 @@ impl Topic {
             Topic::Position => "position",
             Topic::Window => "window",
             Topic::Prediction { .. } => "prediction",
+            Topic::Score => "score",
         }
     }
 
@@ -90,13 +92,16 @@ impl FromStr for Topic {
         match s.split_once('/') {
             None if s == "position" => Ok(Topic::Position),
             None if s == "window" => Ok(Topic::Window),
+            None if s == "score" => Ok(Topic::Score),
             Some(("prediction", model)) => {
                 validate_id("model", model)?;
                 Ok(Topic::Prediction {
                     model: model.to_string(),
                 })
             }
-            _ => Err(bad("expected position, window or prediction/<model>")),
+            _ => Err(bad(
+                "expected position, window, prediction/<model> or score",
+            )),
         }
     }
 }

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use thiserror::Error;
 
-use crate::msg::{HORIZON, Point, Position, Prediction, Window};
+use crate::msg::{HORIZON, Point, Position, Prediction, Score, Window};
 use crate::resample::{Resampler, secs_to_ns};
 use crate::stats::{MeanStd, dist};
 use crate::tables::Row;
@@ -115,6 +115,8 @@ pub struct Report {
     pub windows: usize,
     pub models: Vec<ModelErrors>,
     pub examples: Vec<Example>,
+    /// Discriminator scores per scored model (and `truth`), if a score table exists.
+    pub scores: Vec<(String, MeanStd)>,
 }
 
 /// Resampled truth of one vehicle at one (dt, max_gap): grid time → point.
@@ -244,7 +246,18 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, ReportError> {
             m
         })
         .collect();
+    let mut by_model: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    if !table_files(dir, Score::TABLE).is_empty() {
+        for s in read_table::<Score>(dir)? {
+            by_model.entry(s.model).or_default().push(s.score);
+        }
+    }
+    let scores = by_model
+        .into_iter()
+        .map(|(m, v)| (m, MeanStd::of(&v)))
+        .collect();
     Ok(Report {
+        scores,
         dir: dir.to_path_buf(),
         positions: positions.len(),
         windows: windows.len(),

@@ -49,7 +49,7 @@ impl Table<'_> {
 
 pub fn render(r: &Report, format: Format) -> String {
     match format {
-        Format::Markdown => markdown(r),
+        Format::Markdown => markdown(r) + &scores_markdown(r),
         Format::Csv => csv(r),
         Format::Json => json(r),
     }
@@ -100,6 +100,23 @@ fn markdown(r: &Report) -> String {
     s
 }
 
+fn scores_markdown(r: &Report) -> String {
+    if r.scores.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from(
+        "\nDiscriminator score of observed + continuation (a logit, real scores high), mean ± sample std:\n\n| scored | n | score |\n|---|---|---|\n",
+    );
+    for (m, v) in &r.scores {
+        let _ = writeln!(s, "| {m} | {} | {v:.2} |", v.n);
+    }
+    s.push_str(
+        "\nFor scale, the paper's Table 2 (true vs fake): vertical 2.79±0.31 vs -9.7±0.43; \
+         linear 2.99±0.77 vs -7.93±0.67; real 2.32±2.76 vs 0.21±0.86.\n",
+    );
+    s
+}
+
 fn csv(r: &Report) -> String {
     let mut s = String::from("model,metric,mean,std,n,predictions,evaluated,incomplete,orphan\n");
     for m in &r.models {
@@ -126,6 +143,7 @@ fn json(r: &Report) -> String {
         "positions": r.positions,
         "windows": r.windows,
         "models": r.models,
+        "scores": r.scores.iter().map(|(m, v)| serde_json::json!({"scored": m, "score": v})).collect::<Vec<_>>(),
     });
     serde_json::to_string_pretty(&v).unwrap_or_default() + "\n"
 }

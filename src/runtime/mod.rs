@@ -22,7 +22,7 @@ pub use io::{Counters, Incoming, Io, Recv};
 use crate::bus::zenoh::{Output, await_alive, open, subscribe};
 use crate::bus::{BusError, Topic, topic::health_key};
 use crate::component::{BuildError, ComponentError};
-use crate::msg::{Position, Prediction, Window};
+use crate::msg::{Position, Prediction, Score, Window};
 use crate::pipeline::{Pipeline, Role};
 
 #[derive(Debug, Error)]
@@ -107,6 +107,7 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
             Topic::Position => Output::new::<Position>(session.clone(), &p.site, t),
             Topic::Window => Output::new::<Window>(session.clone(), &p.site, t),
             Topic::Prediction { .. } => Output::new::<Prediction>(session.clone(), &p.site, t),
+            Topic::Score => Output::new::<Score>(session.clone(), &p.site, t),
         });
         let key = health_key(&p.site, &e.id);
         let token = session

@@ -1,7 +1,7 @@
 //! Sink `parquet`: writes every input to Parquet tables under `dir`.
 //!
 //! Layout: `<dir>/<table>/date=YYYY-MM-DD/part-<start>-<sink>-<n>.parquet`, one table per message
-//! kind (`position`, `window`, `prediction`; see [`crate::tables`]), zstd-compressed, the date
+//! kind (`position`, `window`, `prediction`, `score`; see [`crate::tables`]), zstd-compressed, the date
 //! (UTC) taken from each row's wall-clock time. A file is written under a hidden temporary name
 //! (`.part-….parquet.tmp`) and renamed when closed: on rotation (`max_rows` rows or `max_age`
 //! seconds), at end of input, and on SIGTERM (the queue is drained first). So every
@@ -19,7 +19,7 @@ use tracing::{debug, info};
 
 use crate::bus::Topic;
 use crate::component::{BuildError, Component, ComponentError};
-use crate::msg::{Message, Position, Prediction, Window};
+use crate::msg::{Message, Position, Prediction, Score, Window};
 use crate::pipeline::BuildCx;
 use crate::runtime::{Io, Recv};
 use crate::tables::Row;
@@ -103,7 +103,13 @@ impl ParquetConfig {
                 props.clone(),
                 self.clone(),
             ),
-            predictions: TableWriter::new(dir.join(Prediction::TABLE), sink, props, self.clone()),
+            predictions: TableWriter::new(
+                dir.join(Prediction::TABLE),
+                sink.clone(),
+                props.clone(),
+                self.clone(),
+            ),
+            scores: TableWriter::new(dir.join(Score::TABLE), sink, props, self.clone()),
         })
     }
 }
@@ -293,6 +299,7 @@ pub struct ParquetSink {
     positions: TableWriter<Position>,
     windows: TableWriter<Window>,
     predictions: TableWriter<Prediction>,
+    scores: TableWriter<Score>,
 }
 
 impl ParquetSink {
@@ -301,6 +308,7 @@ impl ParquetSink {
             self.positions.deadline(),
             self.windows.deadline(),
             self.predictions.deadline(),
+            self.scores.deadline(),
         ]
         .into_iter()
         .flatten()
@@ -312,13 +320,15 @@ impl ParquetSink {
         let now = Instant::now();
         self.positions.rotate_if_due(now)?;
         self.windows.rotate_if_due(now)?;
-        self.predictions.rotate_if_due(now)
+        self.predictions.rotate_if_due(now)?;
+        self.scores.rotate_if_due(now)
     }
 
     fn finish(&mut self) -> Result<(), WriteError> {
         self.positions.finish()?;
         self.windows.finish()?;
-        self.predictions.finish()
+        self.predictions.finish()?;
+        self.scores.finish()
     }
 }
 
@@ -347,6 +357,7 @@ impl Component for ParquetSink {
                         Some(Topic::Prediction { .. }) => {
                             decode_into(io, &mut self.predictions, &m.payload)?
                         }
+                        Some(Topic::Score) => decode_into(io, &mut self.scores, &m.payload)?,
                         None => {}
                     },
                     Recv::Timeout => self.rotate()?,
@@ -362,6 +373,7 @@ impl Component for ParquetSink {
             positions = self.positions.rows,
             windows = self.windows.rows,
             predictions = self.predictions.rows,
+            scores = self.scores.rows,
             "parquet sink done"
         );
         Ok(())

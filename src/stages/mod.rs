@@ -5,6 +5,7 @@
 pub mod cv;
 pub mod gan;
 pub mod gmr;
+pub mod score;
 pub mod window;
 
 use crate::bus::Topic;
@@ -17,10 +18,11 @@ pub enum StageConfig {
     Cv(cv::CvConfig),
     Gmr(gmr::GmrConfig),
     Gan(gan::GanConfig),
+    Score(score::ScoreConfig),
 }
 
 impl StageConfig {
-    pub const TYPES: &'static [&'static str] = &["window", "cv", "gmr", "gan"];
+    pub const TYPES: &'static [&'static str] = &["window", "cv", "gmr", "gan", "score"];
 
     pub fn parse(type_name: &str, t: toml::Table) -> Result<Self, String> {
         let v = toml::Value::Table(t);
@@ -30,6 +32,7 @@ impl StageConfig {
             "cv" => v.try_into().map(Self::Cv).map_err(e),
             "gmr" => v.try_into().map(Self::Gmr).map_err(e),
             "gan" => v.try_into().map(Self::Gan).map_err(e),
+            "score" => v.try_into().map(Self::Score).map_err(e),
             other => Err(format!(
                 "unknown stage type {other:?} (known: {:?})",
                 Self::TYPES
@@ -43,7 +46,13 @@ impl StageConfig {
             Self::Cv(c) => c.problems(),
             Self::Gmr(c) => c.problems(cx),
             Self::Gan(c) => c.problems(cx),
+            Self::Score(c) => c.problems(cx),
         }
+    }
+
+    /// Does this stage join several inputs (`inputs = [...]`)?
+    pub fn joins(&self) -> bool {
+        matches!(self, Self::Score(_))
     }
 
     /// Can this stage take `t` as input?
@@ -51,6 +60,7 @@ impl StageConfig {
         match self {
             Self::Window(_) => *t == Topic::Position,
             Self::Cv(_) | Self::Gmr(_) | Self::Gan(_) => *t == Topic::Window,
+            Self::Score(_) => matches!(t, Topic::Window | Topic::Prediction { .. }),
         }
     }
 
@@ -59,6 +69,7 @@ impl StageConfig {
         match self {
             Self::Window(_) => *t == Topic::Window,
             Self::Cv(_) | Self::Gmr(_) | Self::Gan(_) => matches!(t, Topic::Prediction { .. }),
+            Self::Score(_) => *t == Topic::Score,
         }
     }
 
@@ -68,6 +79,7 @@ impl StageConfig {
             Self::Cv(c) => Box::new(c.build(cx)?),
             Self::Gmr(c) => Box::new(c.build(cx)?),
             Self::Gan(c) => Box::new(c.build(cx)?),
+            Self::Score(c) => Box::new(c.build(cx)?),
         })
     }
 }
