@@ -213,14 +213,32 @@ fn columns(name: &str, trajs: &[Trajectory], preds: &[[Point; HORIZON]]) -> Mode
     }
 }
 
+/// The GAN's errors and the honesty of its spread.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GanEval {
+    pub columns: Vec<ModelEval>,
+    /// Per step: the share of trajectories whose true point is closer to the samples' mean than
+    /// the 90th percentile of the samples' own distances to it (0.9 for a calibrated spread).
+    pub coverage90: Vec<f64>,
+}
+
+/// The 90th percentile (nearest rank) of `v`.
+fn p90(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let i = ((0.9 * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    v[i]
+}
+
 /// The GAN on window files, three ways: the mean of `k` samples (our point prediction), one
-/// sample (the paper's protocol), and the best of `k` by ADE (Social-GAN's minADE@k).
+/// sample (the paper's protocol), and the best of `k` by ADE (Social-GAN's minADE@k); and the
+/// coverage of its samples.
 pub fn evaluate_gan(
     trajs: &[Trajectory],
     g: &mut crate::gan::Generator,
     k: usize,
     seed: u64,
-) -> Result<Vec<ModelEval>, crate::onnx::OnnxError> {
+) -> Result<GanEval, crate::onnx::OnnxError> {
+    let mut covered = [0usize; HORIZON];
     let mut mean = Vec::with_capacity(trajs.len());
     let mut single = Vec::with_capacity(trajs.len());
     let mut best = Vec::with_capacity(trajs.len());
@@ -241,16 +259,28 @@ pub fn evaluate_gan(
                 .min_by(|a, b| ade(a).total_cmp(&ade(b)))
                 .copied()
                 .unwrap_or(s.mean);
+            for (j, c) in covered.iter_mut().enumerate() {
+                let mut d: Vec<f64> = s.samples.iter().map(|x| dist(&x[j], &s.mean[j])).collect();
+                if dist(&fut[j], &s.mean[j]) < p90(&mut d) {
+                    *c += 1;
+                }
+            }
             mean.push(s.mean);
             single.push(s.samples[0]);
             best.push(b);
         }
     }
-    Ok(vec![
-        columns(&format!("gan (mean of {k})"), trajs, &mean),
-        columns("gan (1 sample)", trajs, &single),
-        columns(&format!("gan minADE@{k}"), trajs, &best),
-    ])
+    Ok(GanEval {
+        columns: vec![
+            columns(&format!("gan (mean of {k})"), trajs, &mean),
+            columns("gan (1 sample)", trajs, &single),
+            columns(&format!("gan minADE@{k}"), trajs, &best),
+        ],
+        coverage90: covered
+            .iter()
+            .map(|c| *c as f64 / trajs.len().max(1) as f64)
+            .collect(),
+    })
 }
 
 #[cfg(test)]

@@ -192,10 +192,15 @@ fn dispatch(cli: Cli) -> Result<()> {
                 (true, Some(dir)) => Some(touchdown::gan::Generator::open(dir, 1)?),
             };
             for path in &data {
+                let mut coverage = None;
                 let (n, mut evals) = touchdown::eval::evaluate_file(path, &predictors)?;
                 if let Some(g) = gan.as_mut() {
                     let trajs = touchdown::data::read_windows(path)?;
-                    evals.extend(touchdown::eval::evaluate_gan(&trajs, g, samples, seed)?);
+                    let ge = touchdown::eval::evaluate_gan(&trajs, g, samples, seed)?;
+                    evals.extend(ge.columns);
+                    let cov: Vec<String> =
+                        ge.coverage90.iter().map(|c| format!("{c:.2}")).collect();
+                    coverage = Some(cov.join(" "));
                 }
                 if paper {
                     evals.extend(
@@ -208,7 +213,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                         println!(
                             "{}",
                             serde_json::to_string_pretty(
-                                &serde_json::json!({"data": path, "trajectories": n, "models": evals})
+                                &serde_json::json!({"data": path, "trajectories": n, "models": evals, "gan_coverage90": coverage})
                             )?
                         )
                     }
@@ -237,7 +242,12 @@ fn dispatch(cli: Cli) -> Result<()> {
                         }
                     }
                     touchdown::report::render::Format::Markdown => {
-                        println!("{}", touchdown::eval::markdown(path, n, &evals))
+                        println!("{}", touchdown::eval::markdown(path, n, &evals));
+                        if let Some(c) = &coverage {
+                            println!(
+                                "GAN spread: per step, the share of trajectories whose truth is within the 90th percentile of the samples' distances to their mean (calibrated: 0.90): {c}\n"
+                            );
+                        }
                     }
                 }
             }
