@@ -192,6 +192,26 @@ pub fn fit(cmd: FitCommand) -> Result<()> {
     Ok(())
 }
 
+/// Runs a measuring script of tests/peers with `args`; its stdout is one JSON object.
+fn run_peer(python: &Path, script: &str, args: &[std::ffi::OsString]) -> Result<serde_json::Value> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/peers")
+        .join(script);
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(args)
+        .output()
+        .with_context(|| format!("running {}", script.display()))?;
+    if !out.status.success() {
+        bail!(
+            "{} failed: {}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    Ok(serde_json::from_slice(&out.stdout)?)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -234,28 +254,18 @@ pub fn bench_gmr(
         }
         rows.push((b, median(per_window)));
     }
-    let py: Option<serde_json::Value> = match python {
-        None => None,
-        Some(py) => {
-            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/gmr_bench.py");
-            let b: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
-            let out = std::process::Command::new(py)
-                .arg(&script)
-                .arg(model_path)
-                .arg(data)
-                .args(["--batch", &b.join(","), "--repeat", &repeat.to_string()])
-                .output()
-                .with_context(|| format!("running {}", script.display()))?;
-            if !out.status.success() {
-                bail!(
-                    "{} failed: {}",
-                    script.display(),
-                    String::from_utf8_lossy(&out.stderr)
-                );
-            }
-            Some(serde_json::from_slice(&out.stdout)?)
-        }
-    };
+    let batch_list: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
+    let args: Vec<std::ffi::OsString> = vec![
+        model_path.into(),
+        data.into(),
+        "--batch".into(),
+        batch_list.join(",").into(),
+        "--repeat".into(),
+        repeat.to_string().into(),
+    ];
+    let py = python
+        .map(|py| run_peer(py, "gmr_bench.py", &args))
+        .transpose()?;
     println!(
         "GMR predict, {} ({} components, {:?}), median of {repeat} runs, per window:\n",
         model_path.display(),
@@ -314,35 +324,20 @@ pub fn bench_gan(
         }
         rows.push((b, median(per_window)));
     }
-    let py: Option<serde_json::Value> = match python {
-        None => None,
-        Some(py) => {
-            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/gan_bench.py");
-            let b: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
-            let out = std::process::Command::new(py)
-                .arg(&script)
-                .arg(dir.join("generator.onnx"))
-                .arg(data)
-                .args([
-                    "--samples",
-                    &k.to_string(),
-                    "--batch",
-                    &b.join(","),
-                    "--repeat",
-                    &repeat.to_string(),
-                ])
-                .output()
-                .with_context(|| format!("running {}", script.display()))?;
-            if !out.status.success() {
-                bail!(
-                    "{} failed: {}",
-                    script.display(),
-                    String::from_utf8_lossy(&out.stderr)
-                );
-            }
-            Some(serde_json::from_slice(&out.stdout)?)
-        }
-    };
+    let batch_list: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
+    let args: Vec<std::ffi::OsString> = vec![
+        dir.join("generator.onnx").into(),
+        data.into(),
+        "--samples".into(),
+        k.to_string().into(),
+        "--batch".into(),
+        batch_list.join(",").into(),
+        "--repeat".into(),
+        repeat.to_string().into(),
+    ];
+    let py = python
+        .map(|py| run_peer(py, "gan_bench.py", &args))
+        .transpose()?;
     println!(
         "GAN, {} (K = {k} samples a window, one thread), median of {repeat} runs:\n",
         dir.display()

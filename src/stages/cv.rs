@@ -7,7 +7,6 @@
 use nalgebra::Vector3;
 use serde::Deserialize;
 
-use crate::bus::Topic;
 use crate::component::{BuildError, Component, ComponentError};
 use crate::msg::{HORIZON, Message, Point, Prediction, Window, now_ns};
 use crate::pipeline::BuildCx;
@@ -45,14 +44,7 @@ impl CvConfig {
     }
 
     pub fn build(&self, cx: &BuildCx) -> Result<CvStage, BuildError> {
-        let model = match &cx.entry.output {
-            Some(Topic::Prediction { model }) => model.clone(),
-            _ => {
-                return Err(BuildError::Invalid(
-                    "cv needs output = \"prediction/<model>\"".into(),
-                ));
-            }
-        };
+        let model = crate::stages::predictor::prediction_model(cx)?;
         Ok(CvStage {
             cfg: self.clone(),
             model,

@@ -13,13 +13,12 @@ use std::time::{Duration, Instant};
 use serde::Deserialize;
 use tracing::info;
 
-use crate::bus::Topic;
 use crate::component::{BuildError, Component, ComponentError};
 use crate::gan::{Generator, window_noise};
 use crate::msg::{Message, Prediction, Window, now_ns};
 use crate::pipeline::BuildCx;
 use crate::runtime::{Io, Recv};
-use crate::stages::gmr::{refuse, window_dt};
+use crate::stages::predictor::{check_dt, prediction_model, refuse, window_dt};
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -77,33 +76,11 @@ impl GanConfig {
     }
 
     pub fn build(&self, cx: &BuildCx) -> Result<GanStage, BuildError> {
-        let model_name = match &cx.entry.output {
-            Some(Topic::Prediction { model }) => model.clone(),
-            _ => {
-                return Err(BuildError::Invalid(
-                    "gan needs output = \"prediction/<model>\"".into(),
-                ));
-            }
-        };
+        let model_name = prediction_model(cx)?;
         let dir = cx.resolve(&self.model);
         let generator =
             Generator::open(&dir, self.threads).map_err(|e| BuildError::Invalid(e.to_string()))?;
-        let dt = window_dt(cx)?;
-        match generator.dt {
-            None => {
-                return Err(BuildError::Invalid(format!(
-                    "model {} was trained on windows without a fixed time step; it cannot run on live windows",
-                    dir.display()
-                )));
-            }
-            Some(m) if (m - dt).abs() > 1e-9 => {
-                return Err(BuildError::Invalid(format!(
-                    "model {} has dt = {m} s but the window stage feeding this stage has dt = {dt} s",
-                    dir.display()
-                )));
-            }
-            Some(_) => {}
-        }
+        check_dt(&dir, generator.dt, window_dt(cx)?)?;
         info!(model = %dir.display(), noise_dim = generator.noise_dim, "gan model loaded");
         Ok(GanStage {
             cfg: self.clone(),

@@ -14,13 +14,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 use tracing::info;
 
-use crate::bus::Topic;
 use crate::component::{BuildError, Component, ComponentError};
 use crate::gmr::model::GmrModel;
 use crate::msg::{Message, Prediction, Window, now_ns};
-use crate::pipeline::{BuildCx, ComponentConfig};
+use crate::pipeline::BuildCx;
 use crate::runtime::Io;
-use crate::stages::StageConfig;
+use crate::stages::predictor::{check_dt, prediction_model, refuse, window_dt};
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -53,32 +52,10 @@ impl GmrConfig {
     }
 
     pub fn build(&self, cx: &BuildCx) -> Result<GmrStage, BuildError> {
-        let model_name = match &cx.entry.output {
-            Some(Topic::Prediction { model }) => model.clone(),
-            _ => {
-                return Err(BuildError::Invalid(
-                    "gmr needs output = \"prediction/<model>\"".into(),
-                ));
-            }
-        };
+        let model_name = prediction_model(cx)?;
         let path = cx.resolve(&self.model);
         let model = GmrModel::load(&path).map_err(|e| BuildError::Invalid(e.to_string()))?;
-        let dt = window_dt(cx)?;
-        match model.file.dt {
-            None => {
-                return Err(BuildError::Invalid(format!(
-                    "model {} was fitted on windows without a fixed time step; it cannot run on live windows",
-                    path.display()
-                )));
-            }
-            Some(m) if (m - dt).abs() > 1e-9 => {
-                return Err(BuildError::Invalid(format!(
-                    "model {} has dt = {m} s but the window stage feeding this stage has dt = {dt} s",
-                    path.display()
-                )));
-            }
-            Some(_) => {}
-        }
+        check_dt(&path, model.file.dt, window_dt(cx)?)?;
         info!(model = %path.display(), version = %model.file.version, components = model.file.components, "gmr model loaded");
         Ok(GmrStage {
             cfg: self.clone(),
@@ -86,34 +63,6 @@ impl GmrConfig {
             model_name,
             rng: ChaCha8Rng::seed_from_u64(self.seed),
         })
-    }
-}
-
-/// The dt of the window stage(s) producing this stage's input.
-pub(crate) fn window_dt(cx: &BuildCx) -> Result<f64, BuildError> {
-    let input = cx
-        .entry
-        .inputs
-        .first()
-        .ok_or_else(|| BuildError::Invalid("no input".into()))?;
-    let dts: Vec<f64> = cx
-        .pipeline
-        .components
-        .iter()
-        .filter(|e| e.output.as_ref() == Some(input))
-        .filter_map(|e| match &e.config {
-            ComponentConfig::Stage(StageConfig::Window(w)) => Some(w.dt),
-            _ => None,
-        })
-        .collect();
-    match dts.as_slice() {
-        [dt, rest @ ..] if rest.iter().all(|d| d == dt) => Ok(*dt),
-        [] => Err(BuildError::Invalid(format!(
-            "no window stage produces {input}"
-        ))),
-        _ => Err(BuildError::Invalid(format!(
-            "window stages producing {input} disagree on dt: {dts:?}"
-        ))),
     }
 }
 
@@ -155,26 +104,6 @@ impl GmrStage {
             predicted_ns: now_ns(),
         }
     }
-}
-
-/// Why a window cannot be answered by a model: (counter, detail).
-pub(crate) fn refuse(w: &Window, dt: f64, frame: &str) -> Option<(&'static str, String)> {
-    if !w.points.iter().flatten().all(|v| v.is_finite()) {
-        return Some(("non_finite", format!("window {} of {}", w.seq, w.vehicle)));
-    }
-    if (w.dt - dt).abs() > 1e-9 {
-        return Some((
-            "dt_mismatch",
-            format!("window dt {} s, model dt {dt} s", w.dt),
-        ));
-    }
-    if w.frame != frame {
-        return Some((
-            "frame_mismatch",
-            format!("window frame {:?}, model frame {frame:?}", w.frame),
-        ));
-    }
-    None
 }
 
 impl Component for GmrStage {

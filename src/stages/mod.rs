@@ -5,6 +5,7 @@
 pub mod cv;
 pub mod gan;
 pub mod gmr;
+pub mod predictor;
 pub mod score;
 pub mod window;
 
