@@ -53,26 +53,8 @@ pub fn split(t: &Trajectory) -> ([Point; HORIZON], [Point; HORIZON]) {
 }
 
 pub fn evaluate(trajs: &[Trajectory], model: &dyn Predictor) -> ModelEval {
-    let mut errors: Vec<Vec<f64>> = (0..HORIZON)
-        .map(|_| Vec::with_capacity(trajs.len()))
-        .collect();
-    let mut ade = Vec::with_capacity(trajs.len());
-    for t in trajs {
-        let (obs, fut) = split(t);
-        let pred = model.predict(&obs);
-        let e: Vec<f64> = (0..HORIZON).map(|k| dist(&pred[k], &fut[k])).collect();
-        ade.push(e.iter().sum::<f64>() / HORIZON as f64);
-        for (k, v) in e.into_iter().enumerate() {
-            errors[k].push(v);
-        }
-    }
-    let per_point: Vec<MeanStd> = errors.iter().map(|e| MeanStd::of(e)).collect();
-    ModelEval {
-        model: model.name(),
-        fde: per_point[HORIZON - 1],
-        per_point,
-        ade: MeanStd::of(&ade),
-    }
+    let preds: Vec<[Point; HORIZON]> = trajs.iter().map(|t| model.predict(&split(t).0)).collect();
+    columns(&model.name(), trajs, &preds)
 }
 
 /// Evaluates every model on the file at `path`.
