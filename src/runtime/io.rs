@@ -210,6 +210,17 @@ impl Io {
         Ok(())
     }
 
+    /// Decodes a payload; one that does not decode is counted and logged as `malformed`.
+    pub fn decode<M: Message>(&mut self, payload: &[u8]) -> Option<M> {
+        match M::decode(payload) {
+            Ok(m) => Some(m),
+            Err(e) => {
+                self.drop_msg("malformed", e);
+                None
+            }
+        }
+    }
+
     /// Counts and logs a dropped message. Logs the first few of each reason, then every 1000th.
     pub fn drop_msg(&mut self, reason: &str, detail: impl Display) {
         let n = self.counters.dropped.entry(reason.to_string()).or_insert(0);

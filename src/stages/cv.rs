@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use serde::Deserialize;
 
 use crate::component::{BuildError, Component, ComponentError};
-use crate::msg::{HORIZON, Message, Point, Prediction, Window, now_ns};
+use crate::msg::{HORIZON, Point, Prediction, Window, now_ns};
 use crate::pipeline::BuildCx;
 use crate::runtime::Io;
 
@@ -68,12 +68,8 @@ pub struct CvStage {
 impl Component for CvStage {
     fn run(self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
         while let Some(m) = io.recv() {
-            let w = match Window::decode(&m.payload) {
-                Ok(w) => w,
-                Err(e) => {
-                    io.drop_msg("malformed", e);
-                    continue;
-                }
+            let Some(w) = io.decode::<Window>(&m.payload) else {
+                continue;
             };
             if !w.points.iter().flatten().all(|v| v.is_finite()) {
                 io.drop_msg("non_finite", format!("window {} of {}", w.seq, w.vehicle));

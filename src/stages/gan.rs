@@ -15,7 +15,7 @@ use tracing::info;
 
 use crate::component::{BuildError, Component, ComponentError};
 use crate::gan::{Generator, window_noise};
-use crate::msg::{Message, Prediction, Window, now_ns};
+use crate::msg::{Prediction, Window, now_ns};
 use crate::pipeline::BuildCx;
 use crate::runtime::{Io, Recv};
 use crate::stages::predictor::{check_dt, prediction_model, refuse, window_dt};
@@ -150,12 +150,8 @@ impl Component for GanStage {
             };
             match io.recv_until(deadline) {
                 Recv::Msg(m) => {
-                    let w = match Window::decode(&m.payload) {
-                        Ok(w) => w,
-                        Err(e) => {
-                            io.drop_msg("malformed", e);
-                            continue;
-                        }
+                    let Some(w) = io.decode::<Window>(&m.payload) else {
+                        continue;
                     };
                     if let Some((reason, detail)) = refuse(&w, dt, &frame) {
                         io.drop_msg(reason, detail);

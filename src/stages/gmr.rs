@@ -16,7 +16,7 @@ use tracing::info;
 
 use crate::component::{BuildError, Component, ComponentError};
 use crate::gmr::model::GmrModel;
-use crate::msg::{Message, Prediction, Window, now_ns};
+use crate::msg::{Prediction, Window, now_ns};
 use crate::pipeline::BuildCx;
 use crate::runtime::Io;
 use crate::stages::predictor::{check_dt, prediction_model, refuse, window_dt};
@@ -110,12 +110,8 @@ impl Component for GmrStage {
     fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
         let dt = self.model.file.dt.unwrap_or(f64::NAN);
         while let Some(m) = io.recv() {
-            let w = match Window::decode(&m.payload) {
-                Ok(w) => w,
-                Err(e) => {
-                    io.drop_msg("malformed", e);
-                    continue;
-                }
+            let Some(w) = io.decode::<Window>(&m.payload) else {
+                continue;
             };
             if let Some((reason, detail)) = refuse(&w, dt, &self.model.file.frame) {
                 io.drop_msg(reason, detail);
