@@ -92,9 +92,13 @@ pub enum Command {
         /// GAN model directory, for --model gan.
         #[arg(long)]
         gan_model: Option<PathBuf>,
-        /// GAN noise samples per trajectory.
+        /// Noise samples per trajectory (GAN, process); the point prediction is their mean.
         #[arg(long, default_value_t = 20)]
         samples: usize,
+        /// Samples per trajectory for a second spread measurement (0: none), where the spread
+        /// statistic's small-sample bias is small.
+        #[arg(long, default_value_t = 500)]
+        spread_samples: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Print the paper's Table 1 columns (GAN, GMR) beside ours.
@@ -125,6 +129,9 @@ pub enum EvalModel {
     Cv,
     Gmr,
     Gan,
+    /// The simulated sets' own generating process (vertical, linear): the floor and the
+    /// calibrated spread any sampler is judged against.
+    Process,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -202,7 +209,8 @@ pub enum BenchCommand {
         args: PipelineArgs,
     },
     /// GAN stage throughput: encoder once per window, decoder on K samples each, one thread,
-    /// beside ONNX Runtime from Python running the full generator K times per window.
+    /// beside ONNX Runtime from Python and PyTorch eager (K full generator runs, and encoder
+    /// once), with FLOPs and what ONNX Runtime's graph optimiser does.
     Gan {
         #[arg(long)]
         model: PathBuf,
@@ -218,6 +226,20 @@ pub enum BenchCommand {
         /// Python with onnxruntime, to measure it side by side (skipped if not given).
         #[arg(long)]
         python: Option<PathBuf>,
+    },
+    /// Score stage model work: the discriminator on 4 trajectories a window, one thread.
+    Score {
+        /// GAN model directory (discriminator.onnx).
+        #[arg(long)]
+        model: PathBuf,
+        /// Window file whose trajectories are scored.
+        #[arg(long)]
+        data: PathBuf,
+        /// Batch sizes, in windows (the stage's max_batch is in trajectories: 4 a window).
+        #[arg(long, value_delimiter = ',', default_value = "1,16,64")]
+        batch: Vec<usize>,
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
     },
     /// GMR prediction time per window, one at a time and in batches, beside the Python `gmr`
     /// package on the same model and windows.

@@ -326,7 +326,7 @@ pub fn bench_gan(
     }
     let batch_list: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
     let args: Vec<std::ffi::OsString> = vec![
-        dir.join("generator.onnx").into(),
+        dir.into(),
         data.into(),
         "--samples".into(),
         k.to_string().into(),
@@ -338,25 +338,113 @@ pub fn bench_gan(
     let py = python
         .map(|py| run_peer(py, "gan_bench.py", &args))
         .transpose()?;
+    let flops = g.flops()?;
     println!(
-        "GAN, {} (K = {k} samples a window, one thread), median of {repeat} runs:\n",
+        "GAN, {} (K = {k} samples a window, one thread), median of {repeat} runs.\n",
         dir.display()
     );
     println!(
-        "| batch (windows) | touchdown: µs a window | windows/s | Python ORT, K full generator runs: µs a window | ratio |"
+        "FLOPs (matrix products): encoder {:.3} M a window, decoder {:.3} M a sample; a window with K samples: {:.1} M encoded once (touchdown), {:.1} M as K full generator runs (naive), {:.2} M a sample naive.\n",
+        flops.encoder / 1e6,
+        flops.decoder / 1e6,
+        flops.split(k) / 1e6,
+        flops.naive(k) / 1e6,
+        (flops.encoder + flops.decoder) / 1e6,
     );
-    println!("|---|---|---|---|---|");
+    let cols = [
+        ("ort_naive", "ORT Python, naive"),
+        ("ort_split", "ORT Python, encoder once"),
+        ("torch_naive", "PyTorch eager, naive"),
+        ("torch_split", "PyTorch eager, encoder once"),
+    ];
+    let mut head =
+        String::from("| batch (windows) | touchdown: µs a window | windows/s | GFLOP/s |");
+    let mut rule = String::from("|---|---|---|---|");
+    for (_, name) in cols {
+        head.push_str(&format!(" {name}: µs a window (ratio) |"));
+        rule.push_str("---|");
+    }
+    println!("{head}\n{rule}");
     for (b, rust) in rows {
-        match py.as_ref().and_then(|v| v[b.to_string()].as_f64()) {
-            Some(p) => println!(
-                "| {b} | {:.1} | {:.0} | {:.1} | {:.1}x |",
-                rust * 1e6,
-                1.0 / rust,
-                p * 1e6,
-                p / rust
-            ),
-            None => println!("| {b} | {:.1} | {:.0} | – | – |", rust * 1e6, 1.0 / rust),
+        let mut line = format!(
+            "| {b} | {:.1} | {:.0} | {:.1} |",
+            rust * 1e6,
+            1.0 / rust,
+            flops.split(k) / rust / 1e9
+        );
+        for (key, _) in cols {
+            match py.as_ref().and_then(|v| v[key][b.to_string()].as_f64()) {
+                Some(p) => line.push_str(&format!(" {:.1} ({:.1}x) |", p * 1e6, p / rust)),
+                None => line.push_str(" – |"),
+            }
         }
+        println!("{line}");
+    }
+    if let Some(why) = py.as_ref().and_then(|v| v["torch_skipped"].as_str()) {
+        println!("\nPyTorch skipped: {why}");
+    }
+    if let Some(opt) = py.as_ref().and_then(|v| v["optimizer"].as_object()) {
+        println!(
+            "\nONNX Runtime's graph optimiser on decoder.onnx (Python, encoder once, batch 64, µs a window; touchdown's sessions use ONNX Runtime's default, all):\n"
+        );
+        println!("| level | nodes | µs a window | op types |\n|---|---|---|---|");
+        for (level, v) in opt {
+            let ops: Vec<String> = v["ops"]
+                .as_object()
+                .map(|o| o.iter().map(|(op, n)| format!("{op} {n}")).collect())
+                .unwrap_or_default();
+            println!(
+                "| {level} | {} | {:.1} | {} |",
+                v["nodes"],
+                v["seconds_per_window"].as_f64().unwrap_or(f64::NAN) * 1e6,
+                ops.join(", ")
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The score stage's model work: the discriminator on four trajectories a window (the stage
+/// scores gan, gmr, cv and the real future), in the stage's batches.
+pub fn bench_score(dir: &Path, data: &Path, batches: &[usize], repeat: usize) -> Result<()> {
+    let mut d = touchdown::gan::Discriminator::open(dir)?;
+    let trajs = touchdown::data::read_windows(data)?;
+    if trajs.is_empty() || repeat == 0 || batches.contains(&0) {
+        bail!("need windows, --repeat >= 1 and batch sizes >= 1");
+    }
+    // Four futures a window: the truth, constant velocity, and the two again (the cost depends
+    // only on how many trajectories there are).
+    let pairs: Vec<_> = trajs
+        .iter()
+        .map(|t| {
+            let (obs, fut) = split(t);
+            (obs, fut, touchdown::stages::cv::predict(&obs, 1))
+        })
+        .collect();
+    println!(
+        "Score stage model work, {} (4 trajectories a window, one thread), median of {repeat} runs:\n",
+        dir.display()
+    );
+    println!(
+        "| batch (windows) | trajectories a run | µs a window | windows/s |\n|---|---|---|---|"
+    );
+    for &b in batches {
+        let n = (b * (2048 / b).max(1)).max(b);
+        let windows: Vec<_> = (0..n).map(|i| &pairs[i % pairs.len()]).collect();
+        let mut per_window = Vec::new();
+        for _ in 0..repeat {
+            let t = Instant::now();
+            for chunk in windows.chunks(b) {
+                let four = chunk
+                    .iter()
+                    .flat_map(|(o, f, c)| [(o, f), (o, c), (o, f), (o, c)])
+                    .collect::<Vec<_>>();
+                std::hint::black_box(d.score(four.into_iter())?);
+            }
+            per_window.push(t.elapsed().as_secs_f64() / n as f64);
+        }
+        let m = median(per_window);
+        println!("| {b} | {} | {:.1} | {:.0} |", 4 * b, m * 1e6, 1.0 / m);
     }
     Ok(())
 }

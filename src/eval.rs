@@ -7,6 +7,7 @@
 use std::path::Path;
 
 use crate::data::{DataError, Trajectory, read_windows};
+use crate::gan::Samples;
 use crate::msg::{HORIZON, Point};
 use crate::report::render::Table;
 use crate::stats::{MeanStd, dist};
@@ -211,27 +212,23 @@ fn p90(v: &mut [f64]) -> f64 {
     v[i]
 }
 
-/// The GAN on window files, three ways: the mean of `k` samples (our point prediction), one
+/// A sampler on window files, three ways: the mean of `k` samples (our point prediction), one
 /// sample (the paper's protocol), and the best of `k` by ADE (Social-GAN's minADE@k); and the
-/// coverage of its samples.
-pub fn evaluate_gan(
+/// coverage of its samples. `draw(first, obs)` returns `k` samples for each window of `obs`,
+/// whose first is window number `first` of the file.
+pub fn evaluate_samples<E>(
+    name: &str,
     trajs: &[Trajectory],
-    g: &mut crate::gan::Generator,
     k: usize,
-    seed: u64,
-) -> Result<GanEval, crate::onnx::OnnxError> {
+    mut draw: impl FnMut(usize, &[[Point; HORIZON]]) -> Result<Vec<Samples>, E>,
+) -> Result<GanEval, E> {
     let mut covered = [0usize; HORIZON];
     let mut mean = Vec::with_capacity(trajs.len());
     let mut single = Vec::with_capacity(trajs.len());
     let mut best = Vec::with_capacity(trajs.len());
     for (c, chunk) in trajs.chunks(256).enumerate() {
         let obs: Vec<[Point; HORIZON]> = chunk.iter().map(|t| split(t).0).collect();
-        let z: Vec<f32> = (0..chunk.len())
-            .flat_map(|i| {
-                crate::gan::window_noise(seed, "eval", (c * 256 + i) as u64, k, g.noise_dim)
-            })
-            .collect();
-        for (t, s) in chunk.iter().zip(g.predict(&obs, &z, k)?) {
+        for (t, s) in chunk.iter().zip(draw(c * 256, &obs)?) {
             let (_, fut) = split(t);
             let ade =
                 |p: &[Point; HORIZON]| (0..HORIZON).map(|j| dist(&p[j], &fut[j])).sum::<f64>();
@@ -248,21 +245,54 @@ pub fn evaluate_gan(
                 }
             }
             mean.push(s.mean);
-            single.push(s.samples[0]);
+            single.push(s.samples.first().copied().unwrap_or(s.mean));
             best.push(b);
         }
     }
     Ok(GanEval {
         columns: vec![
-            columns(&format!("gan (mean of {k})"), trajs, &mean),
-            columns("gan (1 sample)", trajs, &single),
-            columns(&format!("gan minADE@{k}"), trajs, &best),
+            columns(&format!("{name} (mean of {k})"), trajs, &mean),
+            columns(&format!("{name} (1 sample)"), trajs, &single),
+            columns(&format!("{name} minADE@{k}"), trajs, &best),
         ],
         coverage90: covered
             .iter()
             .map(|c| *c as f64 / trajs.len().max(1) as f64)
             .collect(),
     })
+}
+
+/// The GAN on window files (see [`evaluate_samples`]); noise seeded per window number.
+pub fn evaluate_gan(
+    trajs: &[Trajectory],
+    g: &mut crate::gan::Generator,
+    k: usize,
+    seed: u64,
+) -> Result<GanEval, crate::onnx::OnnxError> {
+    let d = g.noise_dim;
+    evaluate_samples("gan", trajs, k, |first, obs| {
+        let z: Vec<f32> = (0..obs.len())
+            .flat_map(|i| crate::gan::window_noise(seed, "eval", (first + i) as u64, k, d))
+            .collect();
+        g.predict(obs, &z, k)
+    })
+}
+
+/// The simulated sets' generating process (see [`crate::process`]): its mean of many samples is
+/// the floor, and its coverage the calibrated reference.
+pub fn evaluate_process(trajs: &[Trajectory], p: &crate::process::Process, k: usize) -> GanEval {
+    let r: Result<GanEval, std::convert::Infallible> =
+        evaluate_samples("process", trajs, k, |first, obs| {
+            Ok(obs
+                .iter()
+                .enumerate()
+                .map(|(i, o)| p.sample((first + i) as u64, o, k))
+                .collect())
+        });
+    match r {
+        Ok(e) => e,
+        Err(never) => match never {},
+    }
 }
 
 #[cfg(test)]

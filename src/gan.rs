@@ -46,6 +46,12 @@ pub struct Generator {
 
 /// Standard-normal noise for one window, `k` rows of `d`, from a generator seeded by (`seed`,
 /// vehicle, window seq): the same window always gets the same noise, however it was batched.
+///
+/// Rows come in antithetic pairs: row 2i+1 is row 2i negated (an odd `k` ends with one unpaired
+/// row). Each row is still a N(0, I) draw, so every sample is an honest draw from the model, but
+/// the pairs cancel the noise's odd effects in the mean of the K samples, the point prediction:
+/// measured on the linear set, the mean of 20 so paired matches the mean of 500 independent
+/// draws, where 20 independent ones are 2% worse (`touchdown eval --model gan`).
 pub fn window_noise(seed: u64, vehicle: &str, seq: u64, k: usize, d: usize) -> Vec<f32> {
     use rand::SeedableRng;
     // FNV-1a: a stable hash of the vehicle id (std's hasher is not stable across releases).
@@ -55,9 +61,18 @@ pub fn window_noise(seed: u64, vehicle: &str, seq: u64, k: usize, d: usize) -> V
     }
     let mut rng =
         rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ h ^ seq.wrapping_mul(0x9e37_79b9_7f4a_7c15));
-    (0..k * d)
-        .map(|_| StandardNormal.sample(&mut rng))
-        .collect()
+    let mut z: Vec<f32> = Vec::with_capacity(k * d);
+    for s in 0..k {
+        if s % 2 == 1 {
+            let start = (s - 1) * d;
+            for i in start..start + d {
+                z.push(-z[i]);
+            }
+        } else {
+            z.extend((0..d).map(|_| -> f32 { StandardNormal.sample(&mut rng) }));
+        }
+    }
+    z
 }
 
 /// Predictions for one window: K samples and their mean.
@@ -65,6 +80,14 @@ pub fn window_noise(seed: u64, vehicle: &str, seq: u64, k: usize, d: usize) -> V
 pub struct Samples {
     pub mean: [Point; HORIZON],
     pub samples: Vec<[Point; HORIZON]>,
+}
+
+/// The per-point mean of samples (zeros for none).
+pub fn mean_of(samples: &[[Point; HORIZON]]) -> [Point; HORIZON] {
+    let n = samples.len().max(1) as f64;
+    std::array::from_fn(|t| {
+        std::array::from_fn(|a| samples.iter().map(|s| s[t][a]).sum::<f64>() / n)
+    })
 }
 
 fn interface(path: &Path, what: String) -> OnnxError {
@@ -240,11 +263,193 @@ impl Generator {
                         })
                     })
                     .collect();
-                let mean = std::array::from_fn(|t| {
-                    std::array::from_fn(|a| samples.iter().map(|s| s[t][a]).sum::<f64>() / k as f64)
-                });
-                Samples { mean, samples }
+                Samples {
+                    mean: mean_of(&samples),
+                    samples,
+                }
             })
             .collect())
+    }
+}
+
+/// Floating-point operations of the generator's matrix products (2 per multiply-add; the
+/// element-wise gate arithmetic, about 1% more, is left out), from the `config` metadata.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Flops {
+    /// The encoder, once per window.
+    pub encoder: f64,
+    /// The decoder (context MLP and the 10-step roll-out), once per sample.
+    pub decoder: f64,
+}
+
+impl Flops {
+    /// FLOPs of one window with `k` samples, encoded once (touchdown's way).
+    pub fn split(&self, k: usize) -> f64 {
+        self.encoder + k as f64 * self.decoder
+    }
+    /// FLOPs of one window with `k` samples, the full generator run per sample.
+    pub fn naive(&self, k: usize) -> f64 {
+        k as f64 * (self.encoder + self.decoder)
+    }
+}
+
+/// The generator's configuration as the training code records it (`config` metadata).
+#[derive(Debug, Clone, serde::Deserialize)]
+struct GanConfig {
+    embedding: usize,
+    hidden: usize,
+    noise_dim: usize,
+    gen_mlp: Vec<usize>,
+    mode: String,
+    #[serde(default)]
+    injection: Option<String>,
+    #[serde(default)]
+    step_feature: bool,
+}
+
+impl Generator {
+    /// FLOPs per window and per sample, from the model's `config` metadata.
+    pub fn flops(&self) -> Result<Flops, OnnxError> {
+        let path = self.dir.join("encoder.onnx");
+        let text = self
+            .metadata
+            .get("config")
+            .ok_or_else(|| interface(&path, "metadata has no \"config\"".into()))?;
+        Flops::of_config(text).map_err(|e| interface(&path, format!("metadata config: {e}")))
+    }
+}
+
+impl Flops {
+    /// From the training code's config JSON (embedding, hidden, noise_dim, gen_mlp, mode,
+    /// injection, step_feature).
+    pub fn of_config(text: &str) -> Result<Flops, serde_json::Error> {
+        let c: GanConfig = serde_json::from_str(text)?;
+        let input = if c.mode == "paper" { 3.0 } else { 6.0 };
+        let (e, h) = (c.embedding as f64, c.hidden as f64);
+        let lstm = |x: f64| 2.0 * 4.0 * h * (x + h);
+        let per_step = if c.injection.as_deref() == Some("steps") {
+            (c.noise_dim / HORIZON) as f64
+        } else {
+            0.0
+        };
+        let ctx_noise = if per_step > 0.0 {
+            0.0
+        } else {
+            c.noise_dim as f64
+        };
+        let mut dims = vec![h + ctx_noise];
+        dims.extend(c.gen_mlp.iter().map(|v| *v as f64));
+        dims.push(h);
+        let context: f64 = dims.windows(2).map(|w| 2.0 * w[0] * w[1]).sum();
+        let step_in = e + per_step + if c.step_feature { 1.0 } else { 0.0 };
+        Ok(Flops {
+            encoder: (HORIZON - 1) as f64 * (2.0 * input * e + lstm(e)),
+            decoder: context + HORIZON as f64 * (2.0 * input * e + lstm(step_in) + 2.0 * h * 3.0),
+        })
+    }
+}
+
+/// The discriminator (`discriminator.onnx`): scores 20-point trajectories (observed then
+/// future), a logit, real high.
+pub struct Discriminator {
+    pub model: Model,
+    /// The model's code version, as scores record it.
+    pub version: String,
+}
+
+const TRAJ: Port = Port {
+    name: "traj",
+    dims: &[None, Some(2 * HORIZON as i64), Some(3)],
+};
+const SCORE: Port = Port {
+    name: "score",
+    dims: &[None],
+};
+
+impl Discriminator {
+    /// Opens `dir/discriminator.onnx` (one intra-op thread) and checks its interface.
+    pub fn open(dir: &Path) -> Result<Self, OnnxError> {
+        let model = Model::open(&dir.join("discriminator.onnx"), &[TRAJ], &[SCORE], 1)?;
+        let version = model
+            .metadata
+            .get("code_version")
+            .cloned()
+            .unwrap_or_else(|| "unknown".into());
+        Ok(Self { model, version })
+    }
+
+    /// One score per trajectory, all in one run.
+    pub fn score<'a>(
+        &mut self,
+        trajs: impl ExactSizeIterator<Item = (&'a [Point; HORIZON], &'a [Point; HORIZON])>,
+    ) -> Result<Vec<f64>, OnnxError> {
+        let n = trajs.len();
+        let mut flat: Vec<f32> = Vec::with_capacity(n * 2 * HORIZON * 3);
+        for (obs, fut) in trajs {
+            flat.extend(obs.iter().chain(fut).flatten().map(|v| *v as f32));
+        }
+        let path = self.model.path.clone();
+        let err = |e: ort::Error| OnnxError::Model {
+            path: path.clone(),
+            why: e.to_string(),
+        };
+        let input = Tensor::from_array(([n, 2 * HORIZON, 3], flat)).map_err(err)?;
+        let out = self
+            .model
+            .session
+            .run(ort::inputs!["traj" => input])
+            .map_err(err)?;
+        let (_, scores) = out["score"].try_extract_tensor::<f32>().map_err(err)?;
+        Ok(scores.iter().map(|v| f64::from(*v)).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_noise_is_seeded_and_antithetic() {
+        let z = window_noise(7, "uas-1", 3, 5, 4);
+        assert_eq!(z.len(), 20);
+        assert_eq!(z, window_noise(7, "uas-1", 3, 5, 4));
+        assert_ne!(z, window_noise(7, "uas-1", 4, 5, 4));
+        assert_ne!(z, window_noise(7, "uas-2", 3, 5, 4));
+        for pair in [0, 2] {
+            for i in 0..4 {
+                assert_eq!(z[(pair + 1) * 4 + i], -z[pair * 4 + i]);
+            }
+        }
+        // Rows 0, 2 and 4 are independent draws.
+        assert_ne!(z[0..4], z[8..12]);
+        assert_ne!(z[8..12], z[16..20]);
+    }
+
+    #[test]
+    fn paper_size_costs_about_3_2_mflop_a_sample() {
+        // The brief's figure for embedding 32, hidden 128: about 3.2 MFLOP a full generator run.
+        let f = Flops::of_config(
+            r#"{"embedding":32,"hidden":128,"noise_dim":8,"gen_mlp":[64],"mode":"pad"}"#,
+        )
+        .expect("config");
+        assert_eq!(f.encoder, 9.0 * (2.0 * 6.0 * 32.0 + 8.0 * 128.0 * 160.0));
+        assert_eq!(
+            f.decoder,
+            2.0 * (136.0 * 64.0 + 64.0 * 128.0)
+                + 10.0 * (2.0 * 6.0 * 32.0 + 8.0 * 128.0 * 160.0 + 2.0 * 128.0 * 3.0)
+        );
+        let naive = f.naive(1);
+        assert!((3.1e6..3.3e6).contains(&naive), "{naive}");
+        // Encoding once saves K - 1 encoder runs a window.
+        assert_eq!(f.naive(20) - f.split(20), 19.0 * f.encoder);
+        // Per-step noise moves the noise from the context MLP into each decoder step.
+        let s = Flops::of_config(
+            r#"{"embedding":32,"hidden":128,"noise_dim":40,"gen_mlp":[64],"mode":"pad","injection":"steps"}"#,
+        )
+        .expect("config");
+        assert_eq!(
+            s.decoder - f.decoder,
+            10.0 * 8.0 * 128.0 * 4.0 - 2.0 * 8.0 * 64.0
+        );
     }
 }

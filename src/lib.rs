@@ -16,6 +16,7 @@ pub mod gmr;
 pub mod msg;
 pub mod onnx;
 pub mod pipeline;
+pub mod process;
 pub mod report;
 pub mod resample;
 pub mod runtime;

@@ -149,6 +149,15 @@ fn dispatch(cli: Cli) -> Result<()> {
         } => commands::bench_gan(&model, &data, samples, &batch, repeat, python.as_deref()),
         Command::Bench {
             what:
+                BenchCommand::Score {
+                    model,
+                    data,
+                    batch,
+                    repeat,
+                },
+        } => commands::bench_score(&model, &data, &batch, repeat),
+        Command::Bench {
+            what:
                 BenchCommand::Gmr {
                     model,
                     data,
@@ -164,6 +173,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             gmr_model,
             gan_model,
             samples,
+            spread_samples,
             seed,
             paper,
             format,
@@ -183,7 +193,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                             .context("--model gmr needs --gmr-model FILE")?;
                         predictors.push(Box::new(touchdown::gmr::model::GmrModel::load(path)?));
                     }
-                    EvalModel::Gan => {}
+                    EvalModel::Gan | EvalModel::Process => {}
                 }
             }
             let mut gan = match (models.contains(&EvalModel::Gan), gan_model.as_deref()) {
@@ -191,16 +201,42 @@ fn dispatch(cli: Cli) -> Result<()> {
                 (true, None) => bail!("--model gan needs --gan-model DIR"),
                 (true, Some(dir)) => Some(touchdown::gan::Generator::open(dir, 1)?),
             };
+            if samples == 0 {
+                bail!("--samples must be >= 1");
+            }
             for path in &data {
-                let mut coverage = None;
+                // (sampler and sample count, per-step coverage) for each sampling model.
+                let mut coverage: Vec<(String, Vec<f64>)> = Vec::new();
                 let (n, mut evals) = touchdown::eval::evaluate_file(path, &predictors)?;
+                let trajs = touchdown::data::read_windows(path)?;
+                let mut counts = vec![samples];
+                if spread_samples > 0 && spread_samples != samples {
+                    counts.push(spread_samples);
+                }
                 if let Some(g) = gan.as_mut() {
-                    let trajs = touchdown::data::read_windows(path)?;
-                    let ge = touchdown::eval::evaluate_gan(&trajs, g, samples, seed)?;
-                    evals.extend(ge.columns);
-                    let cov: Vec<String> =
-                        ge.coverage90.iter().map(|c| format!("{c:.2}")).collect();
-                    coverage = Some(cov.join(" "));
+                    for &k in &counts {
+                        let ge = touchdown::eval::evaluate_gan(&trajs, g, k, seed)?;
+                        if k == samples {
+                            evals.extend(ge.columns);
+                        }
+                        coverage.push((format!("gan, {k} samples"), ge.coverage90));
+                    }
+                }
+                if models.contains(&EvalModel::Process) {
+                    let p =
+                        touchdown::process::Process::for_path(path, seed).with_context(|| {
+                            format!(
+                                "--model process: {} names neither vertical nor linear",
+                                path.display()
+                            )
+                        })?;
+                    for &k in &counts {
+                        let pe = touchdown::eval::evaluate_process(&trajs, &p, k);
+                        if k == samples {
+                            evals.extend(pe.columns);
+                        }
+                        coverage.push((format!("process, {k} samples"), pe.coverage90));
+                    }
                 }
                 if paper {
                     evals.extend(
@@ -213,7 +249,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                         println!(
                             "{}",
                             serde_json::to_string_pretty(
-                                &serde_json::json!({"data": path, "trajectories": n, "models": evals, "gan_coverage90": coverage})
+                                &serde_json::json!({"data": path, "trajectories": n, "models": evals, "coverage90": coverage.iter().cloned().collect::<std::collections::BTreeMap<_, _>>()})
                             )?
                         )
                     }
@@ -243,10 +279,23 @@ fn dispatch(cli: Cli) -> Result<()> {
                     }
                     touchdown::report::render::Format::Markdown => {
                         println!("{}", touchdown::eval::markdown(path, n, &evals));
-                        if let Some(c) = &coverage {
+                        if !coverage.is_empty() {
                             println!(
-                                "GAN spread: per step, the share of trajectories whose truth is within the 90th percentile of the samples' distances to their mean (calibrated: 0.90): {c}\n"
+                                "Spread: per step, the share of trajectories whose truth is nearer the samples' mean than the 90th percentile (nearest rank) of the samples' own distances to it. A calibrated sampler tends to 0.90 as samples grow; with few it scores lower (the process itself, at 20, about 0.83).\n"
                             );
+                            println!(
+                                "| sampler | {} |",
+                                (1..=10)
+                                    .map(|k| k.to_string())
+                                    .collect::<Vec<_>>()
+                                    .join(" | ")
+                            );
+                            println!("|---|{}", "---|".repeat(10));
+                            for (m, c) in &coverage {
+                                let c: Vec<String> = c.iter().map(|v| format!("{v:.2}")).collect();
+                                println!("| {m} | {} |", c.join(" | "));
+                            }
+                            println!();
                         }
                     }
                 }

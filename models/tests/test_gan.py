@@ -11,7 +11,7 @@ import onnx
 import pytest
 import torch
 from touchdown_models.data import read_flights, read_windows
-from touchdown_models.export import ENC_OUT, FORMAT, load_models, session
+from touchdown_models.export import ENC_OUT, FORMAT, load_generator, load_models, session
 from touchdown_models.gan import (
     MODES,
     Discriminator,
@@ -23,6 +23,9 @@ from touchdown_models.gan import (
 from touchdown_models.train import (
     Trainer,
     TrainOptions,
+    coverage90,
+    dihedral,
+    energy_score,
     load_dataset,
     main,
     split_by_flight,
@@ -103,6 +106,80 @@ def test_normalization_is_the_rms_per_axis() -> None:
     assert n.disp_scale == pytest.approx((2.0, 1.0, 1.0))
     assert n.pos_scale[2] == pytest.approx(3.0)
     assert Normalization.from_json(json.loads(n.dumps())) == n
+
+
+def test_per_step_noise_reaches_only_its_own_and_later_steps() -> None:
+    cfg = GanConfig(
+        embedding=8, hidden=16, noise_dim=20, gen_mlp=(16,), dis_mlp=(16,), injection="steps"
+    )
+    g = Generator(cfg, NORM)
+    obs, z = rand(3, 10, 3), rand(3, 20, seed=1, scale=1.0)
+    z2 = z.clone()
+    z2[:, 8:10] += 1.0  # step 4's chunk (2 per step)
+    a, b = g(obs, z), g(obs, z2)
+    assert torch.equal(a[:, :4], b[:, :4])  # steps before it cannot see it
+    assert (a[:, 4:] - b[:, 4:]).abs().min() > 0
+    with pytest.raises(ValueError, match="multiple of 10"):
+        GanConfig(noise_dim=8, injection="steps")
+
+
+def test_energy_score_is_lowest_for_the_true_spread() -> None:
+    # Truth ~ N(0, 1) per axis; samples from N(0, s^2): the score is minimal near s = 1 (proper),
+    # unlike the variety loss, which rewards a wider spread, or L2, a collapsed one.
+    gen = torch.Generator().manual_seed(0)
+    truth = torch.randn(4000, 1, 3, generator=gen)
+    base = torch.randn(16, 4000, 1, 3, generator=gen)
+    scores = {s: float(energy_score(base * s, truth)) for s in (0.25, 0.5, 1.0, 2.0, 4.0)}
+    assert min(scores, key=lambda s: scores[s]) == 1.0, scores
+    with pytest.raises(ValueError):
+        energy_score(base[:1], truth)
+
+
+def test_coverage_of_a_calibrated_sampler_is_near_its_rank() -> None:
+    # Samples and truth from one distribution: the truth falls inside the nearest-rank 90th
+    # percentile of K own distances about 18/21 of the time for K = 20 (a bit less, since
+    # the mean is the samples'), and near 0.9 for many samples.
+    gen = torch.Generator().manual_seed(1)
+    truth = torch.randn(3000, 10, 3, generator=gen)
+    few = coverage90(torch.randn(20, 3000, 10, 3, generator=gen), truth)
+    many = coverage90(torch.randn(400, 3000, 10, 3, generator=gen), truth)
+    assert all(0.78 < c < 0.88 for c in few), few
+    assert all(0.87 < c < 0.93 for c in many), many
+    narrow = coverage90(0.5 * torch.randn(400, 3000, 10, 3, generator=gen), truth)
+    assert all(c < 0.5 for c in narrow), narrow
+
+
+def test_energy_training_is_deterministic_and_learns() -> None:
+    w = read_windows(DATA / "vertical" / "train.csv")[:64]
+    batch = torch.tensor(w, dtype=torch.float32)
+    norm = Normalization.from_data(w)
+    cfg = GanConfig(
+        embedding=8, hidden=16, noise_dim=20, gen_mlp=(16,), dis_mlp=(16,), injection="steps"
+    )
+
+    def run(seed: int) -> tuple[dict[str, torch.Tensor], list[float]]:
+        opts = TrainOptions(seed=seed, loss="energy", energy_k=4, l2_weight=1, lr=5e-3)
+        tr = Trainer(cfg, norm, opts)
+        gen = torch.Generator().manual_seed(seed)
+        fits = [tr.iteration(batch, gen)["g_l2"] for _ in range(40)]
+        return _weights(tr), fits
+
+    (a, fa), (b, _) = run(0), run(0)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert np.mean(fa[-5:]) < 0.8 * np.mean(fa[:5]), fa
+
+
+def test_dihedral_augmentation_is_a_symmetry_of_the_square() -> None:
+    t = rand(400, 20, 3, seed=8)
+    a = dihedral(t, torch.Generator().manual_seed(0))
+    assert torch.equal(a[:, :, 2], t[:, :, 2])  # z untouched
+    # Each trajectory's x, y are its own up to signs and a swap: sorted |x|, |y| pairs agree.
+    got = a[:, :, :2].abs().sort(dim=-1).values
+    assert torch.equal(got, t[:, :, :2].abs().sort(dim=-1).values)
+    # All 8 symmetries occur (identified by where trajectory 0's point lands).
+    u = torch.tensor([[[1.0, 2.0, 0.0]]]).repeat(400, 1, 1)
+    seen = {tuple(p.tolist()) for p in dihedral(u, torch.Generator().manual_seed(1))[:, 0, :2]}
+    assert len(seen) == 8
 
 
 def _weights(tr: Trainer) -> dict[str, torch.Tensor]:
@@ -260,3 +337,11 @@ def test_every_graph_carries_the_metadata(trained: Path) -> None:
         assert props["epoch"] == str(best["epoch"])  # the exported epoch is the best one
         assert Normalization.from_json(json.loads(props["normalization"]))
     assert (trained / "MODEL.md").read_text().startswith("# GAN model")
+
+
+def test_weights_file_rebuilds_the_exported_generator(trained: Path) -> None:
+    g = load_generator(trained / "weights.pt")
+    obs, z = rand(4, 10, 3, seed=5), rand(4, 4, seed=6, scale=1.0)
+    want = session(trained / "generator.onnx").run(None, {"obs": obs.numpy(), "z": z.numpy()})[0]
+    with torch.no_grad():
+        np.testing.assert_allclose(g(obs, z).numpy(), want, atol=1e-4, rtol=0)

@@ -81,6 +81,8 @@ def metadata(ck: dict[str, Any], role: str) -> dict[str, str]:
         "split": json.dumps(meta["split"]),
         "code_version": meta["code_version"],
         "val_ade": json.dumps(last.get("val_ade", [])),
+        "val_ade_mean": json.dumps(last.get("val_ade_mean", [])),
+        "val_coverage90": json.dumps(last.get("val_coverage90", [])),
         "val_ade_single": json.dumps(last.get("val_ade_single", [])),
         "val_ade_best20": json.dumps(last.get("val_ade_best20", [])),
         "config": json.dumps(cfg),
@@ -142,6 +144,16 @@ def load_models(ck: dict[str, Any]) -> tuple[Generator, Discriminator]:
     return g.eval(), d.eval()
 
 
+def load_generator(path: Path) -> Generator:
+    """The generator of an export's `weights.pt`, in eval mode."""
+    w = torch.load(path, weights_only=True)
+    if w.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a {FORMAT} weights file")
+    g = Generator(GanConfig.from_json(w["config"]), Normalization.from_json(w["normalization"]))
+    g.load_state_dict(w["generator"])
+    return g.eval()
+
+
 def _floats(t: Tensor) -> Any:
     return t.detach().to(torch.float32).tolist()
 
@@ -165,8 +177,9 @@ def _card(
             return "" if not v else f"{v[k]:.4g}"
 
         rows.append(
-            f"| {k + 1} | {cell('val_ade')} | {cell('val_ade_single')}"
-            f" ± {cell('val_ade_single_std')} | {cell('val_ade_best20')} | {cell('val_ade_cv')} |"
+            f"| {k + 1} | {cell('val_ade_mean')} | {cell('val_ade')} | {cell('val_ade_single')}"
+            f" ± {cell('val_ade_single_std')} | {cell('val_ade_best20')} | {cell('val_ade_cv')}"
+            f" | {cell('val_coverage90')} |"
         )
     argv = " ".join(meta["argv"])
     files = "\n".join(f"| `{n}` | {s} |" for n, s in sizes.items())
@@ -208,12 +221,14 @@ graphs.
 
 ## Validation (after the last epoch)
 
-Per-point error ||pred_k - truth_k|| on the validation trajectories: the mean over 20 noise
-draws, one draw (± std over trajectories), the best of 20 (the draw with the lowest ADE per
-trajectory) and constant velocity.
+Per-point error ||pred_k - truth_k|| on the validation trajectories: of the mean of 20 noise
+draws (the point prediction; 10 antithetic pairs, as the `gan` stage draws them), of a draw on
+average, of one draw (± std over trajectories), of the best of 20 (the draw with the lowest ADE
+per trajectory) and of constant velocity; and the spread's coverage (the share of truths nearer
+the 20 draws' mean than their 90th-percentile distance to it; see `touchdown eval`).
 
-| point | mean of 20 | single | best of 20 | CV |
-|---|---|---|---|---|
+| point | error of the mean of 20 | mean error of a draw | single | best of 20 | CV | coverage |
+|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
 ## Reproduce
@@ -298,10 +313,22 @@ def export(checkpoint: Path, out_dir: Path) -> list[Path]:
     if bad:
         raise RuntimeError(f"ONNX Runtime differs from PyTorch beyond tolerance in {bad}: {diffs}")
 
-    sizes = {p.name: p.stat().st_size for p in paths.values()}
+    # The generator's weights for PyTorch (eager comparisons in `touchdown bench gan`, or
+    # fine-tuning): config, normalisation and state dict, loaded by load_generator().
+    weights = out_dir / "weights.pt"
+    torch.save(
+        {
+            "format": FORMAT,
+            "config": ck["config"],
+            "normalization": ck["normalization"],
+            "generator": g.state_dict(),
+        },
+        weights,
+    )
+    sizes = {p.name: p.stat().st_size for p in [*paths.values(), weights]}
     card = out_dir / "MODEL.md"
     card.write_text(_card(ck, g, d, sizes, diffs, checkpoint, out_dir))
-    return [*paths.values(), parity_path, card]
+    return [*paths.values(), weights, parity_path, card]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

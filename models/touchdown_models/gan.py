@@ -8,7 +8,9 @@ post-processing.
   hidden state concatenated with noise (z ~ N(0,1) passed in, times `noise_scale`) -> MLP -> the
   initial hidden state of an LSTM decoder that rolls out 10 steps, each fed the embedding of its
   own last predicted displacement; Linear(H->3) gives displacements, summed from the last observed
-  point. Output: 10 absolute points.
+  point. Output: 10 absolute points. With `injection="steps"` the noise is split into 10 chunks
+  instead, chunk t fed beside decoder step t's input (the context MLP then sees only the
+  encoder's state): fresh randomness at every step, as the simulated process draws every tick.
 - Discriminator: the same kind of encoder over the 19 steps of a 20-point trajectory, then an MLP
   to one logit ("real" high).
 - mode "paper": every step's input is its displacement only (translation-invariant, as the
@@ -30,6 +32,11 @@ from torch import Tensor, nn
 HORIZON = 10
 Mode = Literal["pad", "paper"]
 MODES: tuple[Mode, ...] = ("pad", "paper")
+# Where the generator's noise enters: "context" (the paper's: once, into the decoder's initial
+# state) or "steps" (z split into HORIZON equal chunks, chunk t fed to decoder step t beside its
+# input, as the simulated process draws fresh noise every tick).
+Injection = Literal["context", "steps"]
+INJECTIONS: tuple[Injection, ...] = ("context", "steps")
 
 
 @dataclass(frozen=True)
@@ -46,10 +53,18 @@ class GanConfig:
     # Hidden widths of the discriminator's classifier ([H] -> dis_mlp... -> 1).
     dis_mlp: tuple[int, ...] = (64,)
     mode: Mode = "pad"
+    injection: Injection = "context"
+    # Feed each decoder step its own index ((t + 1) / HORIZON): how far ahead it predicts, which
+    # the process's velocity (goal - pos) / (ticks left) depends on.
+    step_feature: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {self.mode!r}")
+        if self.injection not in INJECTIONS:
+            raise ValueError(f"injection must be one of {INJECTIONS}, not {self.injection!r}")
+        if self.injection == "steps" and self.noise_dim % HORIZON != 0:
+            raise ValueError(f"per-step noise needs noise_dim a multiple of {HORIZON}")
         if min(self.embedding, self.hidden, self.noise_dim, *self.gen_mlp, *self.dis_mlp) < 1:
             raise ValueError("every size must be >= 1")
 
@@ -69,6 +84,9 @@ class GanConfig:
             gen_mlp=tuple(int(v) for v in d["gen_mlp"]),
             dis_mlp=tuple(int(v) for v in d["dis_mlp"]),
             mode=cast(Mode, d["mode"]),
+            # Checkpoints from before per-step noise existed are "context".
+            injection=cast(Injection, d.get("injection", "context")),
+            step_feature=bool(d.get("step_feature", False)),
         )
 
 
@@ -155,9 +173,11 @@ class Generator(_Scaled):
         e, h = cfg.embedding, cfg.hidden
         self.enc_embed = nn.Linear(self.in_dim, e)
         self.encoder = nn.LSTM(e, h, batch_first=True)
-        self.context = mlp([h + cfg.noise_dim, *cfg.gen_mlp, h])
+        self.per_step = cfg.noise_dim // HORIZON if cfg.injection == "steps" else 0
+        ctx_noise = 0 if self.per_step else cfg.noise_dim
+        self.context = mlp([h + ctx_noise, *cfg.gen_mlp, h])
         self.dec_embed = nn.Linear(self.in_dim, e)
-        self.decoder = nn.LSTM(e, h, batch_first=True)
+        self.decoder = nn.LSTM(e + self.per_step + int(cfg.step_feature), h, batch_first=True)
         self.head = nn.Linear(h, 3)
 
     def encode(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -172,15 +192,21 @@ class Generator(_Scaled):
         self, h: Tensor, last_point: Tensor, last_disp: Tensor, z: Tensor
     ) -> tuple[Tensor, Tensor]:
         """(pred [B, 10, 3] raw absolute points, the same steps normalised [B, 10, 3])."""
-        ctx: Tensor = self.context(torch.cat([h, z * self.cfg.noise_scale], dim=1))
+        z = z * self.cfg.noise_scale
+        ctx: Tensor = self.context(h if self.per_step else torch.cat([h, z], dim=1))
         state = (ctx.unsqueeze(0), torch.zeros_like(ctx).unsqueeze(0))
         disp, pos = last_disp, last_point
         points: list[Tensor] = []
         steps: list[Tensor] = []
         # Unrolled on purpose: each step's input is the previous output, and ONNX export of a
         # Python loop gives 10 LSTM nodes that share one set of weights.
-        for _ in range(HORIZON):
-            x = self.dec_embed(self.features(disp, pos)).unsqueeze(1)
+        for t in range(HORIZON):
+            x = self.dec_embed(self.features(disp, pos))
+            if self.per_step:
+                x = torch.cat([x, z[:, t * self.per_step : (t + 1) * self.per_step]], dim=1)
+            if self.cfg.step_feature:
+                x = torch.cat([x, torch.full_like(x[:, :1], (t + 1) / HORIZON)], dim=1)
+            x = x.unsqueeze(1)
             out, state = self.decoder(x, state)
             step: Tensor = self.head(out[:, 0])
             disp = step * self.disp_scale

@@ -32,6 +32,7 @@ from torch import Tensor, nn
 from touchdown_models.data import read_flights, read_windows, trajectories
 from touchdown_models.gan import (
     HORIZON,
+    INJECTIONS,
     MODES,
     Discriminator,
     GanConfig,
@@ -159,6 +160,55 @@ class TrainOptions:
     # Gradient-norm clipping (0: off), as Social-GAN's clipping_threshold_g/_d.
     clip_g: float = 0.0
     clip_d: float = 0.0
+    # "l2": the paper's (best-of-variety_k) L2 on displacements. "energy": the energy score of
+    # energy_k samples against the truth at every step, a strictly proper scoring rule, so its
+    # minimum is the true conditional distribution: the samples' spread is trained to be honest
+    # and their mean tends to the conditional mean (the point prediction).
+    # Learning rate per epoch: "none" (constant) or "cosine" (from lr down to lr / 20 at the
+    # last epoch; set from the epoch number, so a resumed run gets the same rates).
+    lr_decay: str = "none"
+    epochs: int = 0
+    loss: str = "l2"
+    # "none", or "dihedral": each training trajectory reflected in x and/or y and/or with x and
+    # y swapped, drawn per trajectory (the 8 symmetries of the square about the pad's vertical
+    # axis). The simulated processes are exactly invariant under them (per-axis clipping,
+    # quadrant starts); a vertiport's approaches are plausibly so. Against overfitting.
+    augment: str = "none"
+    energy_k: int = 8
+    adv_weight: float = 1.0
+
+
+LOSSES = ("l2", "energy")
+
+
+def _norm(v: Tensor) -> Tensor:
+    # The epsilon keeps the gradient finite where two samples coincide (it is 0 there).
+    return torch.sqrt((v * v).sum(dim=-1) + 1e-8)
+
+
+def energy_score(samples: Tensor, truth: Tensor) -> Tensor:
+    """samples [K, B, T, 3], truth [B, T, 3] -> the energy score summed over the T steps, mean
+    over B: E||X - y|| - E||X - X'|| / 2 per step, with the pair term over the K(K-1) pairs."""
+    k = samples.shape[0]
+    if k < 2:
+        raise ValueError("the energy score needs at least 2 samples")
+    to_truth = _norm(samples - truth.unsqueeze(0)).mean(dim=0)  # [B, T]
+    pairs = _norm(samples.unsqueeze(0) - samples.unsqueeze(1)).sum(dim=(0, 1)) / (k * (k - 1))
+    return (to_truth - 0.5 * pairs).sum(dim=-1).mean()
+
+
+AUGMENTS = ("none", "dihedral")
+
+
+def dihedral(traj: Tensor, gen: torch.Generator) -> Tensor:
+    """[B, T, 3] -> each trajectory under a random one of the 8 symmetries of the square in x, y
+    (z untouched)."""
+    n = len(traj)
+    flip = torch.randint(0, 2, (n, 2), generator=gen).to(traj.dtype) * 2 - 1  # +-1 per axis
+    swap = torch.randint(0, 2, (n,), generator=gen).bool()
+    xy = traj[:, :, :2] * flip.unsqueeze(1)
+    xy = torch.where(swap.view(-1, 1, 1), xy.flip(-1), xy)
+    return torch.cat([xy, traj[:, :, 2:]], dim=-1)
 
 
 def seed_everything(seed: int) -> None:
@@ -206,20 +256,33 @@ class Trainer:
                 nn.utils.clip_grad_norm_(self.d.parameters(), self.opts.clip_d)
             self.opt_d.step()
 
-        # Generator: variety (best-of-k) L2 on normalised displacements + adversarial BCE on the
-        # first sample. k = 1 is the plain L2 of the paper.
         enc = self.g.encode(obs)
-        true_steps = (traj[:, HORIZON:] - traj[:, HORIZON - 1 : -1]) / self.g.disp_scale
-        l2s: list[Tensor] = []
-        first: Tensor | None = None
-        for _ in range(max(self.opts.variety_k, 1)):
-            pred, steps = self.g.rollout(*enc, self.noise(n, gen))
-            l2s.append(((steps - true_steps) ** 2).sum(dim=2).mean(dim=1))
-            first = pred if first is None else first
-        assert first is not None
-        l2 = torch.stack(l2s).min(dim=0).values.mean()
+        if self.opts.loss == "energy":
+            # Energy score on positions relative to the last observed point, in one scale for
+            # all axes (the mean displacement RMS) so the geometry stays Euclidean, as ADE's.
+            scale = self.g.disp_scale.mean()
+            k = max(self.opts.energy_k, 2)
+            # The encoder's state is shared by the k samples: repeat it, decode all at once.
+            rep = [e.repeat(k, 1) for e in enc]
+            pred, _ = self.g.rollout(rep[0], rep[1], rep[2], self.noise(n * k, gen))
+            pred = pred.view(k, n, HORIZON, 3)
+            origin = obs[:, -1:].unsqueeze(0)
+            l2 = energy_score((pred - origin) / scale, (traj[:, HORIZON:] - obs[:, -1:]) / scale)
+            first = pred[0]
+        else:
+            # Variety (best-of-k) L2 on normalised displacements; k = 1 is the paper's plain L2.
+            true_steps = (traj[:, HORIZON:] - traj[:, HORIZON - 1 : -1]) / self.g.disp_scale
+            l2s: list[Tensor] = []
+            firsts: list[Tensor] = []
+            for _ in range(max(self.opts.variety_k, 1)):
+                p, steps = self.g.rollout(*enc, self.noise(n, gen))
+                l2s.append(((steps - true_steps) ** 2).sum(dim=2).mean(dim=1))
+                firsts.append(p)
+            l2 = torch.stack(l2s).min(dim=0).values.mean()
+            first = firsts[0]
+        # Adversarial BCE on the first sample of each window.
         adv = _bce(self.d(torch.cat([obs, first], dim=1)), REAL[0], REAL[1], gen)
-        g_loss = adv + self.opts.l2_weight * l2
+        g_loss = self.opts.adv_weight * adv + self.opts.l2_weight * l2
         self.opt_g.zero_grad()
         torch.autograd.backward(g_loss)
         if self.opts.clip_g > 0:
@@ -231,12 +294,21 @@ class Trainer:
         """One pass over `train` in batches; its order and noise depend on (seed, epoch) only."""
         self.g.train()
         self.d.train()
+        if self.opts.lr_decay == "cosine" and self.opts.epochs > 1:
+            frac = epoch / (self.opts.epochs - 1)
+            lr = self.opts.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * frac)))
+            for opt in (self.opt_g, self.opt_d):
+                for group in opt.param_groups:
+                    group["lr"] = lr
         gen = torch.Generator().manual_seed(self.opts.seed * 1_000_003 + epoch)
         order = torch.randperm(len(train), generator=gen)
         sums: dict[str, float] = {}
         n = 0
         for i in range(0, len(train), self.opts.batch):
-            got = self.iteration(train[order[i : i + self.opts.batch]], gen)
+            batch = train[order[i : i + self.opts.batch]]
+            if self.opts.augment == "dihedral":
+                batch = dihedral(batch, gen)
+            got = self.iteration(batch, gen)
             for k, v in got.items():
                 sums[k] = sums.get(k, 0.0) + v
             n += 1
@@ -249,14 +321,13 @@ class Trainer:
         gen = torch.Generator().manual_seed(self.opts.seed + 7919)
         obs, truth = val[:, :HORIZON], val[:, HORIZON:]
         enc = self.g.encode(obs)
-        errs = torch.stack(
-            [
-                torch.linalg.vector_norm(
-                    self.g.decode(*enc, self.noise(len(val), gen)) - truth, dim=-1
-                )
-                for _ in range(samples)
-            ]
-        )  # [S, N, 10]
+        # Antithetic pairs (z, -z), as touchdown draws them (gan::window_noise).
+        zs: list[Tensor] = []
+        for s in range(samples):
+            zs.append(-zs[-1] if s % 2 == 1 else self.noise(len(val), gen))
+        preds = torch.stack([self.g.decode(*enc, z) for z in zs])  # [S, N, 10, 3]
+        errs = torch.linalg.vector_norm(preds - truth.unsqueeze(0), dim=-1)  # [S, N, 10]
+        mean_err = torch.linalg.vector_norm(preds.mean(dim=0) - truth, dim=-1)  # [N, 10]
         best = errs.mean(dim=2).argmin(dim=0)  # the sample with the lowest ADE, per trajectory
         best_errs = errs[best, torch.arange(len(val))]
         last, step = obs[:, -1:], obs[:, -1:] - obs[:, -2:-1]
@@ -268,11 +339,24 @@ class Trainer:
 
         return {
             "val_ade": per_point(errs),
+            "val_ade_mean": per_point(mean_err),
+            "val_coverage90": coverage90(preds, truth),
             "val_ade_single": per_point(errs[0]),
             "val_ade_single_std": [float(v) for v in errs[0].std(dim=0)],
             "val_ade_best20": per_point(best_errs),
             "val_ade_cv": per_point(cv),
         }
+
+
+def coverage90(preds: Tensor, truth: Tensor) -> list[float]:
+    """Per step, the share of windows whose truth lies nearer the samples' mean than the 90th
+    percentile (nearest rank, as `touchdown eval`) of the samples' own distances to it.
+    preds [S, N, 10, 3], truth [N, 10, 3]."""
+    m = preds.mean(dim=0)
+    own = torch.linalg.vector_norm(preds - m.unsqueeze(0), dim=-1).sort(dim=0).values  # [S, N, 10]
+    rank = min(max(math.ceil(0.9 * len(preds)), 1), len(preds)) - 1
+    inside = torch.linalg.vector_norm(truth - m, dim=-1) < own[rank]
+    return [float(v) for v in inside.double().mean(dim=0)]
 
 
 def code_version() -> str:
@@ -318,6 +402,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mode", choices=MODES, default="pad")
     ap.add_argument("--variety-k", type=int, default=1, help="best-of-k L2 (1: plain L2)")
+    ap.add_argument("--step-feature", action="store_true", help="decoder steps know their index")
+    ap.add_argument("--augment", choices=AUGMENTS, default="none", help="training symmetries")
+    ap.add_argument("--lr-decay", choices=("none", "cosine"), default="none")
+    ap.add_argument("--loss", choices=LOSSES, default="l2", help="the generator's fit term")
+    ap.add_argument("--energy-k", type=int, default=8, help="samples per window (energy loss)")
+    ap.add_argument("--adv-weight", type=float, default=1.0, help="weight of the adversarial BCE")
+    ap.add_argument(
+        "--injection", choices=INJECTIONS, default="context", help="where the noise enters"
+    )
     ap.add_argument("--hidden", type=int, default=128)
     ap.add_argument("--embedding", type=int, default=32)
     ap.add_argument("--noise-dim", type=int, default=8)
@@ -401,10 +494,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             gen_mlp=_widths(a.gen_mlp),
             dis_mlp=_widths(a.dis_mlp),
             mode=a.mode,
+            injection=a.injection,
+            step_feature=a.step_feature,
         )
         norm = Normalization.from_data(train_np)
         opts = TrainOptions(
-            a.lr, a.batch, a.d_steps, a.variety_k, a.l2_weight, a.seed, a.clip_g, a.clip_d
+            lr=a.lr,
+            batch=a.batch,
+            d_steps=a.d_steps,
+            variety_k=a.variety_k,
+            l2_weight=a.l2_weight,
+            seed=a.seed,
+            clip_g=a.clip_g,
+            clip_d=a.clip_d,
+            loss=a.loss,
+            energy_k=a.energy_k,
+            adv_weight=a.adv_weight,
+            lr_decay=a.lr_decay,
+            epochs=a.epochs,
+            augment=a.augment,
         )
 
     trainer = Trainer(cfg, norm, opts)
@@ -468,14 +576,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         history.append(row)
         with open(log_path, "a") as f:
             f.write(json.dumps(row) + "\n")
-        score = float(np.mean(ev["val_ade"]))
+        # Selected on the point prediction (the error of the mean of the samples).
+        score = float(np.mean(ev["val_ade_mean"]))
         improved = score < best_score  # NaN never improves
         best_score = score if improved else best_score
         print(
             f"epoch {epoch + 1}/{a.epochs} ({secs:.1f} s): d {losses['d_loss']:.3f}"
             f" g_adv {losses['g_adv']:.3f} l2 {losses['g_l2']:.4f}"
-            f" | val ADE@{VAL_SAMPLES} mean {_fmt(ev['val_ade'])}"
-            f" | single {_fmt(ev['val_ade_single'])}{' *' if improved else ''}",
+            f" | val ADE of the mean of {VAL_SAMPLES} {_fmt(ev['val_ade_mean'])}"
+            f" (mean {score:.3f}) | single {_fmt(ev['val_ade_single'])}"
+            f" | coverage90 {_fmt(ev['val_coverage90'])}{' *' if improved else ''}",
             file=sys.stderr,
         )
         state = {
@@ -514,8 +624,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for p in export(src, a.export_dir or a.out):
         print(f"wrote {p} ({p.stat().st_size} bytes)", file=sys.stderr)
     print(
-        f"exported {chosen['meta']['selected']}: val ADE@{VAL_SAMPLES} mean"
-        f" {_fmt(chosen['history'][-1]['val_ade'])}",
+        f"exported {chosen['meta']['selected']}: val ADE of the mean of {VAL_SAMPLES}"
+        f" {_fmt(chosen['history'][-1]['val_ade_mean'])}",
         file=sys.stderr,
     )
     return 0

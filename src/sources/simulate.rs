@@ -127,17 +127,37 @@ impl Flight {
         }
     }
 
+    /// A flight seen at step `step` of its window (after tick `step + 1`) at `pos`, its start
+    /// quadrant from the signs of its first point: the process has no other state after tick 9,
+    /// so this continues it exactly (earlier, vertical would need the start height).
+    pub fn resume(kind: Kind, first: Point, pos: Point, step: u32) -> Self {
+        let sign = [first[0].signum(), first[1].signum()];
+        Flight {
+            number: 0,
+            kind,
+            pos,
+            z_start: first[2],
+            sign,
+            ticks: step + 1,
+        }
+    }
+
     /// Advances one tick and returns the new position.
     pub fn step(&mut self, rng: &mut impl Rng) -> Point {
+        // Noise drawn per axis in x, y, z order (the seed fixes the traffic).
+        let u: Point = std::array::from_fn(|_| rng.random_range(-7.5..=7.5));
+        self.step_with(u)
+    }
+
+    /// Advances one tick with the given per-axis velocity noise (each in [-7.5, 7.5]).
+    pub fn step_with(&mut self, u: Point) -> Point {
         self.ticks += 1;
         let t = f64::from(self.ticks);
         let (goal, denom) = match self.kind {
             Kind::Vertical if self.ticks <= 9 => ([0.0, 0.0, self.z_start], 11.0 - t),
             _ => ([0.0, 0.0, 0.0], 21.0 - t),
         };
-        // Noise drawn per axis in x, y, z order (the seed fixes the traffic).
-        let mut v: Point =
-            std::array::from_fn(|k| (goal[k] - self.pos[k]) / denom + rng.random_range(-7.5..=7.5));
+        let mut v: Point = std::array::from_fn(|k| (goal[k] - self.pos[k]) / denom + u[k]);
         for (vk, sign) in v.iter_mut().zip(self.sign) {
             // One-sided clip toward the goal, the side fixed by the start quadrant.
             *vk = if sign > 0.0 {

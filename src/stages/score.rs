@@ -13,14 +13,13 @@ use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use ort::value::Tensor;
 use serde::Deserialize;
 use tracing::info;
 
 use crate::bus::Topic;
 use crate::component::{BuildError, Component, ComponentError};
+use crate::gan::Discriminator;
 use crate::msg::{HORIZON, Message, Point, Prediction, Score, Window, now_ns};
-use crate::onnx::{Model, Port};
 use crate::pipeline::BuildCx;
 use crate::resample::secs_to_ns;
 use crate::runtime::{Io, Recv};
@@ -61,15 +60,6 @@ fn yes() -> bool {
     true
 }
 
-const TRAJ: Port = Port {
-    name: "traj",
-    dims: &[None, Some(2 * HORIZON as i64), Some(3)],
-};
-const SCORE: Port = Port {
-    name: "score",
-    dims: &[None],
-};
-
 impl ScoreConfig {
     pub fn problems(&self, cx: &crate::pipeline::CheckCx) -> Vec<String> {
         let mut out = Vec::new();
@@ -89,19 +79,12 @@ impl ScoreConfig {
                 "score needs \"window\" as its first input".into(),
             ));
         }
-        let path = cx.resolve(&self.model).join("discriminator.onnx");
-        let model = Model::open(&path, &[TRAJ], &[SCORE], 1)
-            .map_err(|e| BuildError::Invalid(e.to_string()))?;
-        let scorer = model
-            .metadata
-            .get("code_version")
-            .cloned()
-            .unwrap_or_else(|| "unknown".into());
-        info!(model = %path.display(), "discriminator loaded");
+        let dir = cx.resolve(&self.model);
+        let model = Discriminator::open(&dir).map_err(|e| BuildError::Invalid(e.to_string()))?;
+        info!(model = %model.model.path.display(), "discriminator loaded");
         Ok(ScoreStage {
             cfg: self.clone(),
             model,
-            scorer,
             models: cx.entry.inputs.len() - 1,
             recent: HashMap::new(),
             awaiting: HashMap::new(),
@@ -121,8 +104,7 @@ struct Job {
 
 pub struct ScoreStage {
     cfg: ScoreConfig,
-    model: Model,
-    scorer: String,
+    model: Discriminator,
     /// Prediction inputs: how many predictions each window waits for.
     models: usize,
     /// The last windows of each vehicle, for the real future of the window 10 before.
@@ -231,35 +213,17 @@ impl ScoreStage {
             return Ok(());
         }
         let jobs = std::mem::take(&mut self.batch);
-        let flat: Vec<f32> = jobs
-            .iter()
-            .flat_map(|j| {
-                j.window
-                    .points
-                    .iter()
-                    .chain(&j.future)
-                    .flatten()
-                    .map(|v| *v as f32)
-            })
-            .collect();
-        let fail =
-            |e: ort::Error| ComponentError::Failed(format!("{}: {e}", self.model.path.display()));
-        let input = Tensor::from_array(([jobs.len(), 2 * HORIZON, 3], flat)).map_err(fail)?;
-        let out = self
+        let scores = self
             .model
-            .session
-            .run(ort::inputs!["traj" => input])
-            .map_err(fail)?;
-        let (_, scores) = out["score"].try_extract_tensor::<f32>().map_err(fail)?;
-        let scores: Vec<f64> = scores.iter().map(|v| f64::from(*v)).collect();
-        drop(out);
+            .score(jobs.iter().map(|j| (&j.window.points, &j.future)))
+            .map_err(|e| ComponentError::Failed(e.to_string()))?;
         let now = now_ns();
         for (j, s) in jobs.into_iter().zip(scores) {
             let msg = Score {
                 site: j.window.site.clone(),
                 vehicle: j.window.vehicle.clone(),
                 model: j.model,
-                scorer: self.scorer.clone(),
+                scorer: self.model.version.clone(),
                 window_seq: j.window.seq,
                 t_last_ns: j.window.t_last_ns,
                 score: s,

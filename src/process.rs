@@ -1,0 +1,146 @@
+//! The simulated sets' generating process as a sampler: Monte Carlo rollouts of the paper's
+//! MATLAB process (`sources::simulate`) from a window's step 9.
+//!
+//! Given the observed 10 points, the future depends only on step 9's position and the start
+//! quadrant (`../shared/data/README.md`), so these rollouts are draws from the true conditional
+//! distribution. Their mean over many draws is the best point prediction any model can make (the
+//! issue's floor), and their coverage is what a perfectly calibrated sampler scores on
+//! `touchdown eval`'s spread statistic: the reference the GAN's spread is judged against.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::gan::Samples;
+use crate::msg::{HORIZON, Point};
+use crate::sources::simulate::{Flight, Kind};
+
+/// The process of one simulated dataset.
+pub struct Process {
+    pub kind: Kind,
+    pub seed: u64,
+}
+
+impl Process {
+    /// The kind a window file's path names (`vertical` or `linear`), if any.
+    pub fn for_path(path: &std::path::Path, seed: u64) -> Option<Self> {
+        let p = path.to_string_lossy();
+        let kind = if p.contains("vertical") {
+            Kind::Vertical
+        } else if p.contains("linear") {
+            Kind::Linear
+        } else {
+            return None;
+        };
+        Some(Process { kind, seed })
+    }
+
+    /// `k` rollouts of window number `index` (its seed), and their mean. Like the GAN's noise
+    /// (`gan::window_noise`), rollouts come in antithetic pairs: rollout 2i+1 uses rollout 2i's
+    /// velocity noise negated, each still a draw of the process.
+    pub fn sample(&self, index: u64, obs: &[Point; HORIZON], k: usize) -> Samples {
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(self.seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut noise: Vec<[Point; HORIZON]> = Vec::with_capacity(k);
+        for s in 0..k {
+            let u = if s % 2 == 1 {
+                noise[s - 1].map(|p| p.map(|v| -v))
+            } else {
+                std::array::from_fn(|_| std::array::from_fn(|_| rng.random_range(-7.5..=7.5)))
+            };
+            noise.push(u);
+        }
+        let samples: Vec<[Point; HORIZON]> = noise
+            .iter()
+            .map(|u| {
+                let mut f = Flight::resume(self.kind, obs[0], obs[HORIZON - 1], HORIZON as u32 - 1);
+                std::array::from_fn(|t| f.step_with(u[t]))
+            })
+            .collect();
+        Samples {
+            mean: crate::gan::mean_of(&samples),
+            samples,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::read_windows;
+    use crate::eval::split;
+
+    /// Every val transition the process can make from step 9 stays within its noise box: the
+    /// rollouts start where the window is, so their first point is within 7.5 per axis (plus
+    /// the clip) of the true next point's deterministic part. Checked against the data: the
+    /// true step 10 lies inside the range of many rollouts' step 10 on every axis.
+    #[test]
+    fn rollouts_bracket_the_true_next_point() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+        for name in ["vertical", "linear"] {
+            let path = root.join(name).join("val.csv");
+            let trajs = read_windows(&path).expect("val file");
+            let p = Process::for_path(&path, 1).expect("kind from path");
+            for (i, t) in trajs.iter().enumerate().take(50) {
+                let (obs, fut) = split(t);
+                let s = p.sample(i as u64, &obs, 400);
+                for axis in 0..3 {
+                    let lo = s
+                        .samples
+                        .iter()
+                        .map(|x| x[0][axis])
+                        .fold(f64::INFINITY, f64::min);
+                    let hi = s
+                        .samples
+                        .iter()
+                        .map(|x| x[0][axis])
+                        .fold(f64::NEG_INFINITY, f64::max);
+                    let v = fut[0][axis];
+                    assert!(
+                        v >= lo - 0.5 && v <= hi + 0.5,
+                        "{name} window {i} axis {axis}: truth {v} outside rollouts [{lo}, {hi}]"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The mean of many rollouts is the best point prediction: it reproduces the floor the
+    /// issue gives for the val sets (computed independently, by Monte Carlo of the process), and
+    /// its spread is calibrated (coverage near 0.90 with many samples).
+    #[test]
+    fn many_rollouts_reproduce_the_floor_and_a_calibrated_spread() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+        let floors = [
+            (
+                "vertical",
+                [
+                    6.66, 8.37, 9.63, 10.44, 10.70, 11.12, 10.87, 9.81, 8.27, 6.37,
+                ],
+            ),
+            (
+                "linear",
+                [4.87, 6.15, 7.24, 7.85, 8.08, 8.06, 7.92, 7.51, 6.85, 5.59],
+            ),
+        ];
+        for (name, floor) in floors {
+            let path = root.join(name).join("val.csv");
+            let trajs = read_windows(&path).expect("val file");
+            let p = Process::for_path(&path, 3).expect("kind from path");
+            let e = crate::eval::evaluate_process(&trajs, &p, 1000);
+            for (k, want) in floor.iter().enumerate() {
+                let got = e.columns[0].per_point[k].mean;
+                assert!(
+                    (got - want).abs() <= 0.02 * want,
+                    "{name} point {}: mean of 1000 rollouts {got:.3}, floor {want}",
+                    k + 1
+                );
+                let c = e.coverage90[k];
+                assert!(
+                    (0.84..=0.95).contains(&c),
+                    "{name} step {}: coverage {c}",
+                    k + 1
+                );
+            }
+        }
+    }
+}
