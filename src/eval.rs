@@ -145,6 +145,44 @@ pub const PAPER_TABLE1: [(&str, [PaperRow; HORIZON]); 3] = [
     ),
 ];
 
+/// The paper's Table 2: discriminator scores of true and generated trajectories (mean, std).
+pub const PAPER_TABLE2: [(&str, (f64, f64), (f64, f64)); 3] = [
+    ("vertical", (2.79, 0.31), (-9.7, 0.43)),
+    ("linear", (2.99, 0.77), (-7.93, 0.67)),
+    ("real", (2.32, 2.76), (0.21, 0.86)),
+];
+
+/// The discriminator's scores of observed + continuation for each labelled set of
+/// continuations (one per trajectory), as markdown, with the paper's Table 2 row for the
+/// dataset `path` names.
+pub fn score_table(
+    path: &Path,
+    trajs: &[Trajectory],
+    sets: &[(String, Vec<[Point; HORIZON]>)],
+    d: &mut crate::gan::Discriminator,
+) -> Result<String, crate::onnx::OnnxError> {
+    let obs: Vec<[Point; HORIZON]> = trajs.iter().map(|t| split(t).0).collect();
+    let mut out = String::from(
+        "Discriminator score of observed + continuation (a logit, real high), mean ± sample std:\n\n| scored | n | score |\n|---|---|---|\n",
+    );
+    for (name, cont) in sets {
+        let s = d.score(obs.iter().zip(cont.iter()))?;
+        let m = MeanStd::of(&s);
+        out.push_str(&format!(
+            "| {name} | {} | {:.2}±{:.2} |\n",
+            m.n, m.mean, m.std
+        ));
+    }
+    let p = path.to_string_lossy();
+    if let Some((name, t, f)) = PAPER_TABLE2.iter().find(|(n, _, _)| p.contains(n)) {
+        out.push_str(&format!(
+            "| paper Table 2, {name}: true | 100 | {:.2}±{:.2} |\n| paper Table 2, {name}: fake | 100 | {:.2}±{:.2} |\n",
+            t.0, t.1, f.0, f.1
+        ));
+    }
+    Ok(out)
+}
+
 /// The paper's GAN and GMR columns for the dataset a path names (vertical, linear or real).
 pub fn paper_columns(path: &Path) -> Option<Vec<ModelEval>> {
     let p = path.to_string_lossy();
@@ -200,6 +238,11 @@ fn columns(name: &str, trajs: &[Trajectory], preds: &[[Point; HORIZON]]) -> Mode
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct GanEval {
     pub columns: Vec<ModelEval>,
+    /// Per trajectory: the mean of the samples, and the first sample.
+    #[serde(skip)]
+    pub mean: Vec<[Point; HORIZON]>,
+    #[serde(skip)]
+    pub single: Vec<[Point; HORIZON]>,
     /// Per step: the share of trajectories whose true point is closer to the samples' mean than
     /// the 90th percentile of the samples' own distances to it (0.9 for a calibrated spread).
     pub coverage90: Vec<f64>,
@@ -255,6 +298,8 @@ pub fn evaluate_samples<E>(
             columns(&format!("{name} (1 sample)"), trajs, &single),
             columns(&format!("{name} minADE@{k}"), trajs, &best),
         ],
+        mean,
+        single,
         coverage90: covered
             .iter()
             .map(|c| *c as f64 / trajs.len().max(1) as f64)

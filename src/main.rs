@@ -213,10 +213,33 @@ fn dispatch(cli: Cli) -> Result<()> {
                 if spread_samples > 0 && spread_samples != samples {
                     counts.push(spread_samples);
                 }
+                let mut scores = None;
                 if let Some(g) = gan.as_mut() {
                     for &k in &counts {
                         let ge = touchdown::eval::evaluate_gan(&trajs, g, k, seed)?;
                         if k == samples {
+                            // Table 2's comparison: the real future against continuations.
+                            let mut sets: Vec<(String, Vec<_>)> = vec![
+                                (
+                                    "truth".into(),
+                                    trajs.iter().map(|t| touchdown::eval::split(t).1).collect(),
+                                ),
+                                (format!("gan (mean of {k})"), ge.mean.clone()),
+                                ("gan (1 sample)".into(), ge.single.clone()),
+                            ];
+                            for p in &predictors {
+                                sets.push((
+                                    p.name(),
+                                    trajs
+                                        .iter()
+                                        .map(|t| p.predict(&touchdown::eval::split(t).0))
+                                        .collect(),
+                                ));
+                            }
+                            let dir = gan_model.as_deref().context("--gan-model")?;
+                            let mut d = touchdown::gan::Discriminator::open(dir)?;
+                            scores =
+                                Some(touchdown::eval::score_table(path, &trajs, &sets, &mut d)?);
                             evals.extend(ge.columns);
                         }
                         coverage.push((format!("gan, {k} samples"), ge.coverage90));
@@ -279,6 +302,9 @@ fn dispatch(cli: Cli) -> Result<()> {
                     }
                     touchdown::report::render::Format::Markdown => {
                         println!("{}", touchdown::eval::markdown(path, n, &evals));
+                        if let Some(t) = &scores {
+                            println!("{t}");
+                        }
                         if !coverage.is_empty() {
                             println!(
                                 "Spread: per step, the share of trajectories whose truth is nearer the samples' mean than the 90th percentile (nearest rank) of the samples' own distances to it. A calibrated sampler tends to 0.90 as samples grow; with few it scores lower (the process itself, at 20, about 0.83).\n"

@@ -34,6 +34,13 @@ fn train_tiny(dir: &Path) -> PathBuf {
             "8",
             "--seed",
             "3",
+            // The shipped recipe (energy score, per-step noise) at smoke size.
+            "--noise-dim",
+            "20",
+            "--energy-k",
+            "4",
+            "--augment",
+            "dihedral",
         ])
         .arg("--out")
         .arg(dir.join("run"))

@@ -251,6 +251,8 @@ def _small_windows(tmp_path: Path) -> Path:
 
 ARGS = ["--dt", "1", "--hidden", "16", "--embedding", "8", "--noise-dim", "4"]
 ARGS += ["--gen-mlp", "16", "--dis-mlp", "16", "--batch", "16", "--variety-k", "2"]
+# The paper's path (the smoke test runs ours); a constant rate, as resuming to more epochs needs.
+ARGS += ["--loss", "l2", "--injection", "context", "--lr-decay", "none"]
 
 
 @pytest.fixture(scope="module")

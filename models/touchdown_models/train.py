@@ -1,5 +1,10 @@
 """Trains the landing GAN and exports it (`python -m touchdown_models.train --help`).
 
+The defaults are our recipe: `pad` mode, noise fed to every decoder step (40 = 4 a step), the
+energy score of 8 samples a window as the fit term (weight 1) plus the adversarial BCE (weight
+0.1), Adam at 2e-3 with cosine decay. The paper's configuration is `--mode paper --loss l2
+--injection context --noise-dim 8 --l2-weight 10 --adv-weight 1 --lr 5e-4 --lr-decay none`.
+
 Data are split by flight, never by window (windows of one flight are near-duplicates), the same
 way `touchdown fit gmr` splits (a seeded shuffle of the sorted distinct flights, round(n *
 val_fraction) of them, at least one, held out; Python's shuffle is not Rust's, so the flights
@@ -175,6 +180,7 @@ class TrainOptions:
     # quadrant starts); a vertiport's approaches are plausibly so. Against overfitting.
     augment: str = "none"
     energy_k: int = 8
+    energy_weights: str = "uniform"
     adv_weight: float = 1.0
 
 
@@ -186,15 +192,28 @@ def _norm(v: Tensor) -> Tensor:
     return torch.sqrt((v * v).sum(dim=-1) + 1e-8)
 
 
-def energy_score(samples: Tensor, truth: Tensor) -> Tensor:
-    """samples [K, B, T, 3], truth [B, T, 3] -> the energy score summed over the T steps, mean
-    over B: E||X - y|| - E||X - X'|| / 2 per step, with the pair term over the K(K-1) pairs."""
+def energy_score(samples: Tensor, truth: Tensor, weights: Tensor | None = None) -> Tensor:
+    """samples [K, B, T, 3], truth [B, T, 3] -> the energy score summed over the T steps (each
+    times its weight, if given), mean over B: E||X - y|| - E||X - X'|| / 2 per step, with the pair
+    term over the K(K-1) pairs. Any positive weights keep it proper for every step's marginal."""
     k = samples.shape[0]
     if k < 2:
         raise ValueError("the energy score needs at least 2 samples")
     to_truth = _norm(samples - truth.unsqueeze(0)).mean(dim=0)  # [B, T]
     pairs = _norm(samples.unsqueeze(0) - samples.unsqueeze(1)).sum(dim=(0, 1)) / (k * (k - 1))
-    return (to_truth - 0.5 * pairs).sum(dim=-1).mean()
+    per_step = to_truth - 0.5 * pairs
+    if weights is not None:
+        per_step = per_step * weights
+    return per_step.sum(dim=-1).mean()
+
+
+def step_weights(kind: str) -> Tensor | None:
+    """None for "uniform"; for "inverse", 1/k for step k (scaled to mean 1): errors grow with the
+    horizon, so without it the first steps, where a model is most precise, weigh least."""
+    if kind == "uniform":
+        return None
+    w = 1.0 / torch.arange(1, HORIZON + 1, dtype=torch.float32)
+    return w / w.mean()
 
 
 AUGMENTS = ("none", "dihedral")
@@ -267,7 +286,11 @@ class Trainer:
             pred, _ = self.g.rollout(rep[0], rep[1], rep[2], self.noise(n * k, gen))
             pred = pred.view(k, n, HORIZON, 3)
             origin = obs[:, -1:].unsqueeze(0)
-            l2 = energy_score((pred - origin) / scale, (traj[:, HORIZON:] - obs[:, -1:]) / scale)
+            l2 = energy_score(
+                (pred - origin) / scale,
+                (traj[:, HORIZON:] - obs[:, -1:]) / scale,
+                step_weights(self.opts.energy_weights),
+            )
             first = pred[0]
         else:
             # Variety (best-of-k) L2 on normalised displacements; k = 1 is the paper's plain L2.
@@ -394,26 +417,29 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--epochs", type=int, default=50)
     ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=5e-4)
+    ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--d-steps", type=int, default=2)
-    ap.add_argument("--l2-weight", type=float, default=10.0)
+    ap.add_argument("--l2-weight", type=float, default=1.0, help="weight of the fit term")
     ap.add_argument("--clip-g", type=float, default=0.0, help="G gradient-norm clip (0: off)")
     ap.add_argument("--clip-d", type=float, default=0.0, help="D gradient-norm clip (0: off)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mode", choices=MODES, default="pad")
     ap.add_argument("--variety-k", type=int, default=1, help="best-of-k L2 (1: plain L2)")
     ap.add_argument("--step-feature", action="store_true", help="decoder steps know their index")
-    ap.add_argument("--augment", choices=AUGMENTS, default="none", help="training symmetries")
-    ap.add_argument("--lr-decay", choices=("none", "cosine"), default="none")
-    ap.add_argument("--loss", choices=LOSSES, default="l2", help="the generator's fit term")
-    ap.add_argument("--energy-k", type=int, default=8, help="samples per window (energy loss)")
-    ap.add_argument("--adv-weight", type=float, default=1.0, help="weight of the adversarial BCE")
     ap.add_argument(
-        "--injection", choices=INJECTIONS, default="context", help="where the noise enters"
+        "--energy-weights", choices=("uniform", "inverse"), default="uniform", help="per step"
+    )
+    ap.add_argument("--augment", choices=AUGMENTS, default="none", help="training symmetries")
+    ap.add_argument("--lr-decay", choices=("none", "cosine"), default="cosine")
+    ap.add_argument("--loss", choices=LOSSES, default="energy", help="the generator's fit term")
+    ap.add_argument("--energy-k", type=int, default=8, help="samples per window (energy loss)")
+    ap.add_argument("--adv-weight", type=float, default=0.1, help="weight of the adversarial BCE")
+    ap.add_argument(
+        "--injection", choices=INJECTIONS, default="steps", help="where the noise enters"
     )
     ap.add_argument("--hidden", type=int, default=128)
     ap.add_argument("--embedding", type=int, default=32)
-    ap.add_argument("--noise-dim", type=int, default=8)
+    ap.add_argument("--noise-dim", type=int, default=40)
     ap.add_argument(
         "--noise-scale", type=float, help="default: 10 in paper mode (the authors'), 1 in pad mode"
     )
@@ -482,6 +508,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = GanConfig.from_json(ck["config"])
         norm = Normalization.from_json(ck["normalization"])
         opts = TrainOptions(**ck["options"])
+        if opts.lr_decay == "cosine" and opts.epochs != a.epochs:
+            raise SystemExit(
+                f"{ck_path}: its cosine schedule spans {opts.epochs} epochs; resume it with"
+                f" --epochs {opts.epochs} (the rate depends on the total)"
+            )
     else:
         noise_scale = (
             a.noise_scale if a.noise_scale is not None else (10.0 if a.mode == "paper" else 1.0)
@@ -513,6 +544,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             lr_decay=a.lr_decay,
             epochs=a.epochs,
             augment=a.augment,
+            energy_weights=a.energy_weights,
         )
 
     trainer = Trainer(cfg, norm, opts)
