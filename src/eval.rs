@@ -145,8 +145,11 @@ pub const PAPER_TABLE1: [(&str, [PaperRow; HORIZON]); 3] = [
     ),
 ];
 
-/// The paper's Table 2: discriminator scores of true and generated trajectories (mean, std).
-pub const PAPER_TABLE2: [(&str, (f64, f64), (f64, f64)); 3] = [
+/// A score's (mean, std).
+type ScoreStat = (f64, f64);
+
+/// The paper's Table 2: discriminator scores of true and generated trajectories.
+pub const PAPER_TABLE2: [(&str, ScoreStat, ScoreStat); 3] = [
     ("vertical", (2.79, 0.31), (-9.7, 0.43)),
     ("linear", (2.99, 0.77), (-7.93, 0.67)),
     ("real", (2.32, 2.76), (0.21, 0.86)),
