@@ -34,6 +34,10 @@ fn predictions(dir: &std::path::Path) -> BTreeMap<Key, Prediction> {
     map
 }
 
+fn log_file(dir: &std::path::Path, id: &str) -> std::fs::File {
+    std::fs::File::create(dir.join(format!("{id}.log"))).unwrap()
+}
+
 #[test]
 fn stages_in_separate_processes_predict_exactly_what_one_process_does() {
     let one = tempfile::tempdir().unwrap();
@@ -45,6 +49,9 @@ fn stages_in_separate_processes_predict_exactly_what_one_process_does() {
     // Start consumers first, producers last, each connected to every process started before it;
     // the liveliness handshake makes the order irrelevant, so it is reversed for one of them.
     let order = ["parquet", "score", "cv", "gmr", "gan", "window", "replay"];
+    // Each stage's log, kept under out/ (not the temporary directory) to read after a failure.
+    let logs = root().join("out/test-logs/multiprocess").join(&site);
+    std::fs::create_dir_all(&logs).unwrap();
     let mut procs = Vec::new();
     for (i, id) in order.iter().enumerate() {
         let mut cmd = Command::new(bin());
@@ -56,15 +63,24 @@ fn stages_in_separate_processes_predict_exactly_what_one_process_does() {
                 &format!("parquet.dir=\"{}\"", many.path().display()),
             ])
             .current_dir(root())
-            .stdout(Stdio::null());
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(log_file(&logs, id));
         for p in &ports[..i] {
             cmd.args(["--connect", &format!("tcp/127.0.0.1:{p}")]);
         }
         procs.push((id, Guard::spawn(&mut cmd)));
     }
     for (id, p) in procs.iter_mut().rev() {
-        let st = p.wait(Duration::from_secs(120));
-        assert!(st.success(), "stage {id} exited with {st}");
+        let st = p.wait_or(
+            Duration::from_secs(120),
+            &format!("stage {id} (logs in {})", logs.display()),
+        );
+        assert!(
+            st.success(),
+            "stage {id} exited with {st} (logs in {})",
+            logs.display()
+        );
     }
 
     let a = predictions(one.path());

@@ -57,6 +57,9 @@ class GanConfig:
     # Feed each decoder step its own index ((t + 1) / HORIZON): how far ahead it predicts, which
     # the process's velocity (goal - pos) / (ticks left) depends on.
     step_feature: bool = False
+    # Each decoder step predicts the change of the displacement (so an untrained decoder is
+    # constant velocity) instead of the displacement itself.
+    residual: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -87,6 +90,7 @@ class GanConfig:
             # Checkpoints from before per-step noise existed are "context".
             injection=cast(Injection, d.get("injection", "context")),
             step_feature=bool(d.get("step_feature", False)),
+            residual=bool(d.get("residual", False)),
         )
 
 
@@ -209,6 +213,8 @@ class Generator(_Scaled):
             x = x.unsqueeze(1)
             out, state = self.decoder(x, state)
             step: Tensor = self.head(out[:, 0])
+            if self.cfg.residual:
+                step = step + disp / self.disp_scale
             disp = step * self.disp_scale
             pos = pos + disp
             steps.append(step)

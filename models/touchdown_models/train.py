@@ -425,6 +425,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mode", choices=MODES, default="pad")
     ap.add_argument("--variety-k", type=int, default=1, help="best-of-k L2 (1: plain L2)")
+    ap.add_argument(
+        "--residual", action="store_true", help="decoder steps predict the displacement's change"
+    )
     ap.add_argument("--step-feature", action="store_true", help="decoder steps know their index")
     ap.add_argument(
         "--energy-weights", choices=("uniform", "inverse"), default="uniform", help="per step"
@@ -527,6 +530,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             mode=a.mode,
             injection=a.injection,
             step_feature=a.step_feature,
+            residual=a.residual,
         )
         norm = Normalization.from_data(train_np)
         opts = TrainOptions(

@@ -63,6 +63,10 @@ impl Guard {
     }
     /// Waits for exit with a watchdog; panics (and kills) on timeout.
     pub fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        self.wait_or(timeout, "process")
+    }
+    /// As `wait`, naming `what` in the panic.
+    pub fn wait_or(&mut self, timeout: Duration, what: &str) -> std::process::ExitStatus {
         let child = self.0.as_mut().unwrap();
         let deadline = Instant::now() + timeout;
         loop {
@@ -72,7 +76,7 @@ impl Guard {
             }
             assert!(
                 Instant::now() < deadline,
-                "process {} did not exit within {timeout:?}",
+                "{what} (pid {}) did not exit within {timeout:?}",
                 child.id()
             );
             std::thread::sleep(Duration::from_millis(20));
