@@ -75,7 +75,20 @@ fn markdown(r: &Report) -> String {
             ("FDE", r.models.iter().map(|m| m.fde).collect()),
         ],
     };
-    s.push_str(&t.markdown(3));
+    // Enough decimals that the smallest mean error shows 2 significant digits (demo flights are
+    // in metres with millimetre errors at the first point; the simulated sets are in the tens).
+    let smallest = r
+        .models
+        .iter()
+        .flat_map(|m| m.per_point.iter().map(|v| v.mean))
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    let decimals = if smallest.is_finite() {
+        (1.0 - smallest.log10().floor()).clamp(2.0, 6.0) as usize
+    } else {
+        3
+    };
+    s.push_str(&t.markdown(decimals));
     s.push_str("\n| count |");
     for m in &r.models {
         let _ = write!(s, " {} |", m.model);
