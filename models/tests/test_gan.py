@@ -26,6 +26,7 @@ from touchdown_models.train import (
     coverage90,
     dihedral,
     energy_score,
+    step_weights,
     load_dataset,
     main,
     split_by_flight,
@@ -133,6 +134,15 @@ def test_energy_score_is_lowest_for_the_true_spread() -> None:
     assert min(scores, key=lambda s: scores[s]) == 1.0, scores
     with pytest.raises(ValueError):
         energy_score(base[:1], truth)
+
+
+def test_step_weights_fall_with_the_horizon_and_average_one() -> None:
+    assert step_weights("uniform") is None
+    for kind, ratio in (("inverse", 10.0), ("inverse-square", 100.0)):
+        w = step_weights(kind)
+        assert w is not None and w.shape == (10,)
+        assert float(w.mean()) == pytest.approx(1.0)
+        assert bool((w[1:] < w[:-1]).all()) and float(w[0] / w[-1]) == pytest.approx(ratio)
 
 
 def test_coverage_of_a_calibrated_sampler_is_near_its_rank() -> None:

@@ -208,11 +208,13 @@ def energy_score(samples: Tensor, truth: Tensor, weights: Tensor | None = None) 
 
 
 def step_weights(kind: str) -> Tensor | None:
-    """None for "uniform"; for "inverse", 1/k for step k (scaled to mean 1): errors grow with the
-    horizon, so without it the first steps, where a model is most precise, weigh least."""
+    """None for "uniform"; for "inverse", 1/k for step k, for "inverse-square" 1/k^2 (scaled to
+    mean 1): errors grow with the horizon, so without it the first steps, where a model is most
+    precise, weigh least."""
     if kind == "uniform":
         return None
-    w = 1.0 / torch.arange(1, HORIZON + 1, dtype=torch.float32)
+    k = torch.arange(1, HORIZON + 1, dtype=torch.float32)
+    w = 1.0 / (k * k if kind == "inverse-square" else k)
     return w / w.mean()
 
 
@@ -430,7 +432,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     ap.add_argument("--step-feature", action="store_true", help="decoder steps know their index")
     ap.add_argument(
-        "--energy-weights", choices=("uniform", "inverse"), default="uniform", help="per step"
+        "--energy-weights",
+        choices=("uniform", "inverse", "inverse-square"),
+        default="uniform",
+        help="per step: 1, 1/k or 1/k^2",
     )
     ap.add_argument("--augment", choices=AUGMENTS, default="none", help="training symmetries")
     ap.add_argument("--lr-decay", choices=("none", "cosine"), default="cosine")
