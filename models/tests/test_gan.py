@@ -26,10 +26,10 @@ from touchdown_models.train import (
     coverage90,
     dihedral,
     energy_score,
-    step_weights,
     load_dataset,
     main,
     split_by_flight,
+    step_weights,
 )
 
 torch.set_num_threads(1)  # the shared machine stalls with two
