@@ -388,7 +388,8 @@ impl Discriminator {
         for (obs, fut) in trajs {
             flat.extend(obs.iter().chain(fut).flatten().map(|v| *v as f32));
         }
-        let path = self.model.path.clone();
+        // Borrow the path beside the session (disjoint fields): no per-call copy.
+        let path = &self.model.path;
         let err = |e: ort::Error| OnnxError::Model {
             path: path.clone(),
             why: e.to_string(),

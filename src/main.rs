@@ -204,6 +204,12 @@ fn dispatch(cli: Cli) -> Result<()> {
             if samples == 0 {
                 bail!("--samples must be >= 1");
             }
+            // Opened once for all files: the discriminator beside the GAN's generator.
+            let mut disc = gan_model
+                .as_deref()
+                .filter(|_| gan.is_some())
+                .map(touchdown::gan::Discriminator::open)
+                .transpose()?;
             for path in &data {
                 // (sampler and sample count, per-step coverage) for each sampling model.
                 let mut coverage: Vec<(String, Vec<f64>)> = Vec::new();
@@ -236,10 +242,10 @@ fn dispatch(cli: Cli) -> Result<()> {
                                         .collect(),
                                 ));
                             }
-                            let dir = gan_model.as_deref().context("--gan-model")?;
-                            let mut d = touchdown::gan::Discriminator::open(dir)?;
-                            scores =
-                                Some(touchdown::eval::score_table(path, &trajs, &sets, &mut d)?);
+                            if let Some(d) = disc.as_mut() {
+                                scores =
+                                    Some(touchdown::eval::score_table(path, &trajs, &sets, d)?);
+                            }
                             evals.extend(ge.columns);
                         }
                         coverage.push((format!("gan, {k} samples"), ge.coverage90));
