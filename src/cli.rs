@@ -101,6 +101,9 @@ pub enum Command {
         spread_samples: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// How a window's K noise rows (GAN) or rollouts (process) depend on each other.
+        #[arg(long, value_enum, default_value = "lhs")]
+        noise: touchdown::sampling::Design,
         /// Print the paper's Table 1 columns (GAN, GMR) beside ours.
         #[arg(long)]
         paper: bool,
@@ -275,6 +278,18 @@ pub enum FlightsCommand {
     },
     /// List the flights of a log with their row counts and time spans.
     List { input: PathBuf },
+    /// Write a window file (traj_id,step,x,y,z) of flights drawn from a simulated set's
+    /// generating process: a fresh test set as large as you like.
+    Simulate {
+        #[arg(long, value_enum)]
+        kind: touchdown::sources::simulate::Kind,
+        #[arg(long, default_value_t = 10_000)]
+        count: u64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        output: PathBuf,
+    },
 }
 
 #[cfg(test)]

@@ -307,7 +307,16 @@ pub fn bench_gan(
         let n = (b * (2048 / b).max(1)).max(b);
         let inputs: Vec<_> = (0..n).map(|i| obs[i % obs.len()]).collect();
         let z: Vec<f32> = (0..n)
-            .flat_map(|i| touchdown::gan::window_noise(0, "bench", i as u64, k, g.noise_dim))
+            .flat_map(|i| {
+                touchdown::gan::window_noise(
+                    0,
+                    "bench",
+                    i as u64,
+                    k,
+                    g.noise_dim,
+                    Default::default(),
+                )
+            })
             .collect();
         let per = k * g.noise_dim;
         let mut per_window = Vec::new();

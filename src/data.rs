@@ -267,6 +267,21 @@ pub fn read_windows(path: &Path) -> Result<Vec<Trajectory>, DataError> {
         .collect())
 }
 
+/// Writes trajectories as a window file (`traj_id,step,x,y,z`, ids from 0), the format
+/// [`read_windows`] reads.
+pub fn write_windows(path: &Path, trajs: &[Trajectory]) -> Result<(), DataError> {
+    let mut w = csv::Writer::from_path(path).map_err(|e| file_err(path, e))?;
+    w.write_record(["traj_id", "step", "x", "y", "z"])
+        .map_err(|e| file_err(path, e))?;
+    for (id, t) in trajs.iter().enumerate() {
+        for (step, p) in t.iter().enumerate() {
+            w.serialize((id, step, p[0], p[1], p[2]))
+                .map_err(|e| file_err(path, e))?;
+        }
+    }
+    w.flush().map_err(|e| file_err(path, e))
+}
+
 /// Like [`read_windows`], with each trajectory's `traj_id`, in id order.
 pub fn read_windows_with_ids(path: &Path) -> Result<Vec<(u64, Trajectory)>, DataError> {
     let mut rdr = csv::ReaderBuilder::new()

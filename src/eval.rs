@@ -43,6 +43,9 @@ pub struct ModelEval {
     pub per_point: Vec<MeanStd>,
     pub ade: MeanStd,
     pub fde: MeanStd,
+    /// Per trajectory, per point: the errors the summaries come from (for paired comparisons).
+    #[serde(skip)]
+    pub errors: Vec<[f64; HORIZON]>,
 }
 
 /// Splits a trajectory into its observed and future halves.
@@ -206,6 +209,8 @@ pub fn paper_columns(path: &Path) -> Option<Vec<ModelEval>> {
                 n: 100,
             },
             per_point,
+            // Published summaries only.
+            errors: Vec::new(),
         }
     };
     Some(vec![
@@ -220,13 +225,15 @@ fn columns(name: &str, trajs: &[Trajectory], preds: &[[Point; HORIZON]]) -> Mode
         .map(|_| Vec::with_capacity(trajs.len()))
         .collect();
     let mut ade = Vec::with_capacity(trajs.len());
+    let mut per_traj = Vec::with_capacity(trajs.len());
     for (t, p) in trajs.iter().zip(preds) {
         let (_, fut) = split(t);
-        let e: Vec<f64> = (0..HORIZON).map(|k| dist(&p[k], &fut[k])).collect();
+        let e: [f64; HORIZON] = std::array::from_fn(|k| dist(&p[k], &fut[k]));
         ade.push(e.iter().sum::<f64>() / HORIZON as f64);
-        for (k, v) in e.into_iter().enumerate() {
-            errors[k].push(v);
+        for (k, v) in e.iter().enumerate() {
+            errors[k].push(*v);
         }
+        per_traj.push(e);
     }
     let per_point: Vec<MeanStd> = errors.iter().map(|e| MeanStd::of(e)).collect();
     ModelEval {
@@ -234,7 +241,51 @@ fn columns(name: &str, trajs: &[Trajectory], preds: &[[Point; HORIZON]]) -> Mode
         fde: per_point[HORIZON - 1],
         per_point,
         ade: MeanStd::of(&ade),
+        errors: per_traj,
     }
+}
+
+/// Every column's per-point error minus `base`'s on the same trajectories, as mean ± standard
+/// error of the mean: a difference within about two standard errors of zero is not resolved by
+/// this many trajectories. None without a `base` column.
+pub fn paired_markdown(evals: &[ModelEval], base: &str) -> Option<String> {
+    let b = evals.iter().find(|e| e.model == base)?;
+    let mut out = format!(
+        "Per-point error minus {base}'s on the same trajectories, mean ± standard error (negative: better than {base}):\n\n| point |"
+    );
+    let others: Vec<&ModelEval> = evals
+        .iter()
+        .filter(|e| e.model != base && e.errors.len() == b.errors.len())
+        .collect();
+    for e in &others {
+        out += &format!(" {} |", e.model);
+    }
+    out += &format!("\n|---|{}\n", "---|".repeat(others.len()));
+    for k in 0..=HORIZON {
+        out += &if k < HORIZON {
+            format!("| {} |", k + 1)
+        } else {
+            "| ADE |".to_string()
+        };
+        for e in &others {
+            let d: Vec<f64> = e
+                .errors
+                .iter()
+                .zip(&b.errors)
+                .map(|(x, y)| {
+                    if k < HORIZON {
+                        x[k] - y[k]
+                    } else {
+                        (x.iter().sum::<f64>() - y.iter().sum::<f64>()) / HORIZON as f64
+                    }
+                })
+                .collect();
+            let m = MeanStd::of(&d);
+            out += &format!(" {:+.3}±{:.3} |", m.mean, m.std / (m.n as f64).sqrt());
+        }
+        out.push('\n');
+    }
+    Some(out)
 }
 
 /// The GAN's errors and the honesty of its spread.
@@ -270,6 +321,7 @@ pub fn evaluate_samples<E>(
 ) -> Result<GanEval, E> {
     let mut covered = [0usize; HORIZON];
     let mut mean = Vec::with_capacity(trajs.len());
+    let mut median = Vec::with_capacity(trajs.len());
     let mut single = Vec::with_capacity(trajs.len());
     let mut best = Vec::with_capacity(trajs.len());
     for (c, chunk) in trajs.chunks(256).enumerate() {
@@ -291,6 +343,7 @@ pub fn evaluate_samples<E>(
                 }
             }
             mean.push(s.mean);
+            median.push(crate::gan::median_of(&s.samples));
             single.push(s.samples.first().copied().unwrap_or(s.mean));
             best.push(b);
         }
@@ -298,6 +351,7 @@ pub fn evaluate_samples<E>(
     Ok(GanEval {
         columns: vec![
             columns(&format!("{name} (mean of {k})"), trajs, &mean),
+            columns(&format!("{name} (median of {k})"), trajs, &median),
             columns(&format!("{name} (1 sample)"), trajs, &single),
             columns(&format!("{name} minADE@{k}"), trajs, &best),
         ],
@@ -316,11 +370,12 @@ pub fn evaluate_gan(
     g: &mut crate::gan::Generator,
     k: usize,
     seed: u64,
+    design: crate::sampling::Design,
 ) -> Result<GanEval, crate::onnx::OnnxError> {
     let d = g.noise_dim;
     evaluate_samples("gan", trajs, k, |first, obs| {
         let z: Vec<f32> = (0..obs.len())
-            .flat_map(|i| crate::gan::window_noise(seed, "eval", (first + i) as u64, k, d))
+            .flat_map(|i| crate::gan::window_noise(seed, "eval", (first + i) as u64, k, d, design))
             .collect();
         g.predict(obs, &z, k)
     })

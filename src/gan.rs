@@ -47,12 +47,17 @@ pub struct Generator {
 /// Standard-normal noise for one window, `k` rows of `d`, from a generator seeded by (`seed`,
 /// vehicle, window seq): the same window always gets the same noise, however it was batched.
 ///
-/// Rows come in antithetic pairs: row 2i+1 is row 2i negated (an odd `k` ends with one unpaired
-/// row). Each row is still a N(0, I) draw, so every sample is an honest draw from the model, but
-/// the pairs cancel the noise's odd effects in the mean of the K samples, the point prediction:
-/// measured on the linear set, the mean of 20 so paired matches the mean of 500 independent
-/// draws, where 20 independent ones are 2% worse (`touchdown eval --model gan`).
-pub fn window_noise(seed: u64, vehicle: &str, seq: u64, k: usize, d: usize) -> Vec<f32> {
+/// Rows follow `design` ([`crate::sampling`]): each row is a N(0, I) draw, so every sample is an
+/// honest draw from the model, but the rows are paired and stratified so that the mean of the K
+/// samples, the point prediction, settles with few of them (`touchdown eval --noise`).
+pub fn window_noise(
+    seed: u64,
+    vehicle: &str,
+    seq: u64,
+    k: usize,
+    d: usize,
+    design: crate::sampling::Design,
+) -> Vec<f32> {
     use rand::SeedableRng;
     // FNV-1a: a stable hash of the vehicle id (std's hasher is not stable across releases).
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -61,18 +66,10 @@ pub fn window_noise(seed: u64, vehicle: &str, seq: u64, k: usize, d: usize) -> V
     }
     let mut rng =
         rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ h ^ seq.wrapping_mul(0x9e37_79b9_7f4a_7c15));
-    let mut z: Vec<f32> = Vec::with_capacity(k * d);
-    for s in 0..k {
-        if s % 2 == 1 {
-            let start = (s - 1) * d;
-            for i in start..start + d {
-                z.push(-z[i]);
-            }
-        } else {
-            z.extend((0..d).map(|_| -> f32 { StandardNormal.sample(&mut rng) }));
-        }
-    }
-    z
+    crate::sampling::symmetric_rows(&mut rng, design, k, d, crate::sampling::half_normal)
+        .into_iter()
+        .map(|v| v as f32)
+        .collect()
 }
 
 /// Predictions for one window: K samples and their mean.
@@ -87,6 +84,37 @@ pub fn mean_of(samples: &[[Point; HORIZON]]) -> [Point; HORIZON] {
     let n = samples.len().max(1) as f64;
     std::array::from_fn(|t| {
         std::array::from_fn(|a| samples.iter().map(|s| s[t][a]).sum::<f64>() / n)
+    })
+}
+
+/// The per-point geometric (spatial) median of samples: the point with the least summed distance
+/// to them, the summary that minimises expected displacement error (the mean minimises squared
+/// error). Weiszfeld's iteration from the mean; zeros for none.
+pub fn median_of(samples: &[[Point; HORIZON]]) -> [Point; HORIZON] {
+    use nalgebra::Vector3;
+    let mean = mean_of(samples);
+    std::array::from_fn(|t| {
+        let pts: Vec<Vector3<f64>> = samples.iter().map(|s| Vector3::from(s[t])).collect();
+        let mut m = Vector3::from(mean[t]);
+        for _ in 0..100 {
+            let (mut num, mut den) = (Vector3::zeros(), 0.0);
+            for p in &pts {
+                // A sample at the estimate would divide by zero; its pull is then nil anyway.
+                let w = 1.0 / (p - m).norm().max(1e-9);
+                num += p * w;
+                den += w;
+            }
+            if den == 0.0 {
+                break;
+            }
+            let next = num / den;
+            let step = (next - m).norm();
+            m = next;
+            if step < 1e-9 {
+                break;
+            }
+        }
+        [m.x, m.y, m.z]
     })
 }
 
@@ -305,6 +333,8 @@ struct GanConfig {
     injection: Option<String>,
     #[serde(default)]
     step_feature: bool,
+    #[serde(default)]
+    noise_head: bool,
 }
 
 impl Generator {
@@ -321,7 +351,7 @@ impl Generator {
 
 impl Flops {
     /// From the training code's config JSON (embedding, hidden, noise_dim, gen_mlp, mode,
-    /// injection, step_feature).
+    /// injection, step_feature, noise_head).
     pub fn of_config(text: &str) -> Result<Flops, serde_json::Error> {
         let c: GanConfig = serde_json::from_str(text)?;
         let input = if c.mode == "paper" { 3.0 } else { 6.0 };
@@ -342,9 +372,12 @@ impl Flops {
         dims.push(h);
         let context: f64 = dims.windows(2).map(|w| 2.0 * w[0] * w[1]).sum();
         let step_in = e + per_step + if c.step_feature { 1.0 } else { 0.0 };
+        // The output head also reads each step's noise and its uniform transform.
+        let head_in = h + if c.noise_head { 2.0 * per_step } else { 0.0 };
         Ok(Flops {
             encoder: (HORIZON - 1) as f64 * (2.0 * input * e + lstm(e)),
-            decoder: context + HORIZON as f64 * (2.0 * input * e + lstm(step_in) + 2.0 * h * 3.0),
+            decoder: context
+                + HORIZON as f64 * (2.0 * input * e + lstm(step_in) + 2.0 * head_in * 3.0),
         })
     }
 }
@@ -411,11 +444,16 @@ mod tests {
 
     #[test]
     fn window_noise_is_seeded_and_antithetic() {
-        let z = window_noise(7, "uas-1", 3, 5, 4);
+        let lhs = crate::sampling::Design::Lhs;
+        let z = window_noise(7, "uas-1", 3, 5, 4, lhs);
         assert_eq!(z.len(), 20);
-        assert_eq!(z, window_noise(7, "uas-1", 3, 5, 4));
-        assert_ne!(z, window_noise(7, "uas-1", 4, 5, 4));
-        assert_ne!(z, window_noise(7, "uas-2", 3, 5, 4));
+        assert_eq!(z, window_noise(7, "uas-1", 3, 5, 4, lhs));
+        assert_ne!(z, window_noise(7, "uas-1", 4, 5, 4, lhs));
+        assert_ne!(z, window_noise(7, "uas-2", 3, 5, 4, lhs));
+        assert_ne!(
+            z,
+            window_noise(7, "uas-1", 3, 5, 4, crate::sampling::Design::Antithetic)
+        );
         for pair in [0, 2] {
             for i in 0..4 {
                 assert_eq!(z[(pair + 1) * 4 + i], -z[pair * 4 + i]);
@@ -424,6 +462,51 @@ mod tests {
         // Rows 0, 2 and 4 are independent draws.
         assert_ne!(z[0..4], z[8..12]);
         assert_ne!(z[8..12], z[16..20]);
+    }
+
+    #[test]
+    fn median_of_is_the_point_of_least_summed_distance() {
+        // Step 0: four corners of a square and a far outlier; the median stays inside the square
+        // where the mean is dragged out. Step 1: three collinear points, the median is the middle.
+        let pts: [[f64; 3]; 5] = [
+            [0.0, 0.0, 0.0],
+            [2.0, 0.0, 0.0],
+            [0.0, 2.0, 0.0],
+            [2.0, 2.0, 0.0],
+            [100.0, 1.0, 0.0],
+        ];
+        let samples: Vec<[Point; HORIZON]> = (0..5)
+            .map(|i| {
+                let mut s = [[0.0; 3]; HORIZON];
+                s[0] = pts[i];
+                s[1] = [
+                    [0.0, 0.0, 0.0],
+                    [1.0, 0.0, 0.0],
+                    [10.0, 0.0, 0.0],
+                    [1.0, 0.0, 0.0],
+                    [1.0, 0.0, 0.0],
+                ][i];
+                s
+            })
+            .collect();
+        let m = median_of(&samples);
+        let cost = |c: [f64; 3], t: usize| -> f64 {
+            samples.iter().map(|s| crate::stats::dist(&s[t], &c)).sum()
+        };
+        assert!(m[0][0] < 3.0, "median {:?} dragged by the outlier", m[0]);
+        assert!((m[1][0] - 1.0).abs() < 1e-6, "{:?}", m[1]);
+        // No nearby point does better.
+        for (t, mt) in m.iter().enumerate().take(2) {
+            for d in [
+                [0.01, 0.0, 0.0],
+                [-0.01, 0.0, 0.0],
+                [0.0, 0.01, 0.0],
+                [0.0, -0.01, 0.0],
+            ] {
+                let c = [mt[0] + d[0], mt[1] + d[1], mt[2] + d[2]];
+                assert!(cost(*mt, t) <= cost(c, t) + 1e-9, "step {t}");
+            }
+        }
     }
 
     #[test]

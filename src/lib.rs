@@ -20,6 +20,7 @@ pub mod process;
 pub mod report;
 pub mod resample;
 pub mod runtime;
+pub mod sampling;
 pub mod sinks;
 pub mod sources;
 pub mod stages;

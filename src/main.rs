@@ -175,6 +175,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             samples,
             spread_samples,
             seed,
+            noise,
             paper,
             format,
         } => {
@@ -222,7 +223,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 let mut scores = None;
                 if let Some(g) = gan.as_mut() {
                     for &k in &counts {
-                        let ge = touchdown::eval::evaluate_gan(&trajs, g, k, seed)?;
+                        let ge = touchdown::eval::evaluate_gan(&trajs, g, k, seed, noise)?;
                         if k == samples {
                             // Table 2's comparison: the real future against continuations.
                             let mut sets: Vec<(String, Vec<_>)> = vec![
@@ -252,13 +253,14 @@ fn dispatch(cli: Cli) -> Result<()> {
                     }
                 }
                 if models.contains(&EvalModel::Process) {
-                    let p =
+                    let mut p =
                         touchdown::process::Process::for_path(path, seed).with_context(|| {
                             format!(
                                 "--model process: {} names neither vertical nor linear",
                                 path.display()
                             )
                         })?;
+                    p.design = noise;
                     for &k in &counts {
                         let pe = touchdown::eval::evaluate_process(&trajs, &p, k);
                         if k == samples {
@@ -308,6 +310,9 @@ fn dispatch(cli: Cli) -> Result<()> {
                     }
                     touchdown::report::render::Format::Markdown => {
                         println!("{}", touchdown::eval::markdown(path, n, &evals));
+                        if let Some(t) = touchdown::eval::paired_markdown(&evals, "gmr") {
+                            println!("{t}");
+                        }
                         if let Some(t) = &scores {
                             println!("{t}");
                         }
@@ -392,6 +397,20 @@ fn dispatch(cli: Cli) -> Result<()> {
                 picked.len(),
                 output.display()
             );
+            Ok(())
+        }
+        Command::Flights {
+            what:
+                FlightsCommand::Simulate {
+                    kind,
+                    count,
+                    seed,
+                    output,
+                },
+        } => {
+            let trajs = touchdown::sources::simulate::windows(kind, count, seed);
+            touchdown::data::write_windows(&output, &trajs)?;
+            println!("{}: {} trajectories", output.display(), trajs.len());
             Ok(())
         }
         Command::Flights {

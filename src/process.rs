@@ -7,17 +7,20 @@
 //! issue's floor), and their coverage is what a perfectly calibrated sampler scores on
 //! `touchdown eval`'s spread statistic: the reference the GAN's spread is judged against.
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::gan::Samples;
 use crate::msg::{HORIZON, Point};
+use crate::sampling::{Design, symmetric_rows};
 use crate::sources::simulate::{Flight, Kind};
 
 /// The process of one simulated dataset.
 pub struct Process {
     pub kind: Kind,
     pub seed: u64,
+    /// How one window's rollouts' noise depends on each other (as the GAN's).
+    pub design: Design,
 }
 
 impl Process {
@@ -31,29 +34,26 @@ impl Process {
         } else {
             return None;
         };
-        Some(Process { kind, seed })
+        Some(Process {
+            kind,
+            seed,
+            design: Design::default(),
+        })
     }
 
     /// `k` rollouts of window number `index` (its seed), and their mean. Like the GAN's noise
-    /// (`gan::window_noise`), rollouts come in antithetic pairs: rollout 2i+1 uses rollout 2i's
-    /// velocity noise negated, each still a draw of the process.
+    /// (`gan::window_noise`), the rollouts' U(−7.5, 7.5) velocity noise follows `design`: each
+    /// rollout is still a draw of the process.
     pub fn sample(&self, index: u64, obs: &[Point; HORIZON], k: usize) -> Samples {
         let mut rng =
             ChaCha8Rng::seed_from_u64(self.seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let mut noise: Vec<[Point; HORIZON]> = Vec::with_capacity(k);
-        for s in 0..k {
-            let u = if s % 2 == 1 {
-                noise[s - 1].map(|p| p.map(|v| -v))
-            } else {
-                std::array::from_fn(|_| std::array::from_fn(|_| rng.random_range(-7.5..=7.5)))
-            };
-            noise.push(u);
-        }
+        const D: usize = 3 * HORIZON;
+        let noise = symmetric_rows(&mut rng, self.design, k, D, |u| 7.5 * u);
         let samples: Vec<[Point; HORIZON]> = noise
-            .iter()
+            .chunks(D)
             .map(|u| {
                 let mut f = Flight::resume(self.kind, obs[0], obs[HORIZON - 1], HORIZON as u32 - 1);
-                std::array::from_fn(|t| f.step_with(u[t]))
+                std::array::from_fn(|t| f.step_with([u[3 * t], u[3 * t + 1], u[3 * t + 2]]))
             })
             .collect();
         Samples {

@@ -146,16 +146,18 @@ fn a_briefly_trained_gan_loads_in_rust_matches_pytorch_and_runs_as_a_stage() {
     }
     eprintln!("Rust (ort) vs PyTorch: max abs difference {worst:.2e}");
 
-    // Offline evaluation: three columns, and a coverage share per step.
+    // Offline evaluation: four columns (mean, median, one sample, minADE), and a coverage share
+    // per step.
     let trajs =
         touchdown::data::read_windows(&common::root().join("../shared/data/vertical/val.csv"))
             .unwrap();
-    let ge = touchdown::eval::evaluate_gan(&trajs[..40], &mut g, 20, 0).unwrap();
-    assert_eq!(ge.columns.len(), 3);
+    let ge =
+        touchdown::eval::evaluate_gan(&trajs[..40], &mut g, 20, 0, Default::default()).unwrap();
+    assert_eq!(ge.columns.len(), 4);
     assert_eq!(ge.coverage90.len(), HORIZON);
     assert!(ge.coverage90.iter().all(|c| (0.0..=1.0).contains(c)));
     // minADE@20 can only be at most the error of the first sample.
-    assert!(ge.columns[2].ade.mean <= ge.columns[1].ade.mean + 1e-12);
+    assert!(ge.columns[3].ade.mean <= ge.columns[2].ade.mean + 1e-12);
 
     // As a stage: every window answered with 20 samples whose mean is the point prediction, and
     // the same noise per window whatever the batching.

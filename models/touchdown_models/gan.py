@@ -11,6 +11,7 @@ post-processing.
   point. Output: 10 absolute points. With `injection="steps"` the noise is split into 10 chunks
   instead, chunk t fed beside decoder step t's input (the context MLP then sees only the
   encoder's state): fresh randomness at every step, as the simulated process draws every tick.
+  With `noise_head` each chunk (and its uniform transform) also enters that step's output head.
 - Discriminator: the same kind of encoder over the 19 steps of a 20-point trajectory, then an MLP
   to one logit ("real" high).
 - mode "paper": every step's input is its displacement only (translation-invariant, as the
@@ -37,6 +38,7 @@ MODES: tuple[Mode, ...] = ("pad", "paper")
 # input, as the simulated process draws fresh noise every tick).
 Injection = Literal["context", "steps"]
 INJECTIONS: tuple[Injection, ...] = ("context", "steps")
+_SQRT1_2 = 0.7071067811865476
 
 
 @dataclass(frozen=True)
@@ -60,12 +62,18 @@ class GanConfig:
     # Each decoder step predicts the change of the displacement (so an untrained decoder is
     # constant velocity) instead of the displacement itself.
     residual: bool = False
+    # Each step's noise chunk, and its uniform transform erf(z / sqrt 2) (U(-1, 1) per
+    # coordinate), also reach the output head directly: the simulated process adds uniform noise
+    # to each tick's velocity, a box a Gaussian's smooth map cannot match at the last step.
+    noise_head: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {self.mode!r}")
         if self.injection not in INJECTIONS:
             raise ValueError(f"injection must be one of {INJECTIONS}, not {self.injection!r}")
+        if self.noise_head and self.injection != "steps":
+            raise ValueError("noise_head needs per-step noise (injection \"steps\")")
         if self.injection == "steps" and self.noise_dim % HORIZON != 0:
             raise ValueError(f"per-step noise needs noise_dim a multiple of {HORIZON}")
         if min(self.embedding, self.hidden, self.noise_dim, *self.gen_mlp, *self.dis_mlp) < 1:
@@ -91,6 +99,7 @@ class GanConfig:
             injection=cast(Injection, d.get("injection", "context")),
             step_feature=bool(d.get("step_feature", False)),
             residual=bool(d.get("residual", False)),
+            noise_head=bool(d.get("noise_head", False)),
         )
 
 
@@ -182,7 +191,7 @@ class Generator(_Scaled):
         self.context = mlp([h + ctx_noise, *cfg.gen_mlp, h])
         self.dec_embed = nn.Linear(self.in_dim, e)
         self.decoder = nn.LSTM(e + self.per_step + int(cfg.step_feature), h, batch_first=True)
-        self.head = nn.Linear(h, 3)
+        self.head = nn.Linear(h + (2 * self.per_step if cfg.noise_head else 0), 3)
 
     def encode(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """What the decoder needs: (h [B, H] the encoder's final hidden state, last_point [B, 3]
@@ -206,13 +215,17 @@ class Generator(_Scaled):
         # Python loop gives 10 LSTM nodes that share one set of weights.
         for t in range(HORIZON):
             x = self.dec_embed(self.features(disp, pos))
+            zt = z[:, t * self.per_step : (t + 1) * self.per_step]
             if self.per_step:
-                x = torch.cat([x, z[:, t * self.per_step : (t + 1) * self.per_step]], dim=1)
+                x = torch.cat([x, zt], dim=1)
             if self.cfg.step_feature:
                 x = torch.cat([x, torch.full_like(x[:, :1], (t + 1) / HORIZON)], dim=1)
             x = x.unsqueeze(1)
             out, state = self.decoder(x, state)
-            step: Tensor = self.head(out[:, 0])
+            head_in = out[:, 0]
+            if self.cfg.noise_head:
+                head_in = torch.cat([head_in, zt, torch.erf(zt * _SQRT1_2)], dim=1)
+            step: Tensor = self.head(head_in)
             if self.cfg.residual:
                 step = step + disp / self.disp_scale
             disp = step * self.disp_scale

@@ -432,6 +432,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     ap.add_argument("--step-feature", action="store_true", help="decoder steps know their index")
     ap.add_argument(
+        "--noise-head",
+        action="store_true",
+        help="each step's noise and its uniform transform also feed the output head",
+    )
+    ap.add_argument(
         "--energy-weights",
         choices=("uniform", "inverse", "inverse-square"),
         default="uniform",
@@ -536,6 +541,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             injection=a.injection,
             step_feature=a.step_feature,
             residual=a.residual,
+            noise_head=a.noise_head,
         )
         norm = Normalization.from_data(train_np)
         opts = TrainOptions(

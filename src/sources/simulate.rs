@@ -25,7 +25,7 @@ use crate::runtime::Io;
 /// Ticks per simulated flight.
 pub const TICKS: u32 = 20;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Kind {
     Vertical,
@@ -177,6 +177,18 @@ impl Flight {
     pub fn done(&self) -> bool {
         self.ticks >= TICKS
     }
+}
+
+/// `count` whole flights of the process as 20-point windows (window step s is the position after
+/// tick s + 1, as in the paper's files): fresh test sets of any size, drawn like the val sets.
+pub fn windows(kind: Kind, count: u64, seed: u64) -> Vec<crate::data::Trajectory> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..count)
+        .map(|i| {
+            let mut f = Flight::start(kind, i, &mut rng);
+            std::array::from_fn(|_| f.step(&mut rng))
+        })
+        .collect()
 }
 
 pub struct Simulate {

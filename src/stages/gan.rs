@@ -30,6 +30,9 @@ pub struct GanConfig {
     pub samples: usize,
     #[serde(default)]
     pub seed: u64,
+    /// How a window's K noise rows depend on each other (`lhs` or `antithetic`).
+    #[serde(default)]
+    pub noise: crate::sampling::Design,
     /// Most windows in one batch.
     #[serde(default = "default_max_batch")]
     pub max_batch: usize,
@@ -105,7 +108,7 @@ impl GanStage {
         let (k, d) = (self.cfg.samples, self.generator.noise_dim);
         let z: Vec<f32> = batch
             .iter()
-            .flat_map(|w| window_noise(self.cfg.seed, &w.vehicle, w.seq, k, d))
+            .flat_map(|w| window_noise(self.cfg.seed, &w.vehicle, w.seq, k, d, self.cfg.noise))
             .collect();
         let out = self
             .generator
