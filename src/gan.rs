@@ -335,6 +335,8 @@ struct GanConfig {
     step_feature: bool,
     #[serde(default)]
     noise_head: bool,
+    #[serde(default)]
+    noise_gate: bool,
 }
 
 impl Generator {
@@ -351,7 +353,7 @@ impl Generator {
 
 impl Flops {
     /// From the training code's config JSON (embedding, hidden, noise_dim, gen_mlp, mode,
-    /// injection, step_feature, noise_head).
+    /// injection, step_feature, noise_head, noise_gate).
     pub fn of_config(text: &str) -> Result<Flops, serde_json::Error> {
         let c: GanConfig = serde_json::from_str(text)?;
         let input = if c.mode == "paper" { 3.0 } else { 6.0 };
@@ -372,12 +374,18 @@ impl Flops {
         dims.push(h);
         let context: f64 = dims.windows(2).map(|w| 2.0 * w[0] * w[1]).sum();
         let step_in = e + per_step + if c.step_feature { 1.0 } else { 0.0 };
-        // The output head also reads each step's noise and its uniform transform.
-        let head_in = h + if c.noise_head { 2.0 * per_step } else { 0.0 };
+        // The output head: from the decoder's state, and with noise_head also each step's noise
+        // and its uniform transform; gated, those reach it through a map and a per-axis gate.
+        let head = if c.noise_gate {
+            2.0 * h * 3.0 + 2.0 * (2.0 * per_step) * 3.0 + 2.0 * h * 3.0
+        } else if c.noise_head {
+            2.0 * (h + 2.0 * per_step) * 3.0
+        } else {
+            2.0 * h * 3.0
+        };
         Ok(Flops {
             encoder: (HORIZON - 1) as f64 * (2.0 * input * e + lstm(e)),
-            decoder: context
-                + HORIZON as f64 * (2.0 * input * e + lstm(step_in) + 2.0 * head_in * 3.0),
+            decoder: context + HORIZON as f64 * (2.0 * input * e + lstm(step_in) + head),
         })
     }
 }
@@ -534,6 +542,22 @@ mod tests {
         assert_eq!(
             s.decoder - f.decoder,
             10.0 * 8.0 * 128.0 * 4.0 - 2.0 * 8.0 * 64.0
+        );
+        // The direct noise paths: 8 more head inputs a step (4 noise values and their uniform
+        // transforms); gated, an 8 -> 3 map and a 128 -> 3 gate beside the 128 -> 3 head.
+        let with = |extra: &str| {
+            Flops::of_config(&format!(
+                r#"{{"embedding":32,"hidden":128,"noise_dim":40,"gen_mlp":[64],"mode":"pad","injection":"steps"{extra}}}"#
+            ))
+            .expect("config")
+        };
+        assert_eq!(
+            with(r#","noise_head":true"#).decoder - s.decoder,
+            10.0 * 2.0 * 8.0 * 3.0
+        );
+        assert_eq!(
+            with(r#","noise_head":true,"noise_gate":true"#).decoder - s.decoder,
+            10.0 * (2.0 * 8.0 * 3.0 + 2.0 * 128.0 * 3.0)
         );
     }
 }

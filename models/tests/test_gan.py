@@ -124,6 +124,61 @@ def test_per_step_noise_reaches_only_its_own_and_later_steps() -> None:
         GanConfig(noise_dim=8, injection="steps")
 
 
+def _steps_cfg(
+    noise_head: bool = False, noise_gate: bool = False, ground: bool = False
+) -> GanConfig:
+    return GanConfig(
+        embedding=8,
+        hidden=16,
+        noise_dim=20,
+        gen_mlp=(16,),
+        dis_mlp=(16,),
+        injection="steps",
+        noise_head=noise_head,
+        noise_gate=noise_gate,
+        ground=ground,
+    )
+
+
+def test_ground_holds_predictions_at_or_above_zero_and_changes_nothing_above() -> None:
+    torch.manual_seed(0)
+    free = Generator(_steps_cfg(), NORM)
+    held = Generator(_steps_cfg(ground=True), NORM)
+    held.load_state_dict(free.state_dict())
+    z = rand(6, 20, seed=1, scale=1.0)
+    # Low and descending fast: the free model goes below ground, the held one stops at 0.
+    low = torch.stack([torch.tensor([0.0, 0.0, 9.0 * (9 - i)]) for i in range(10)])
+    low = low.expand(6, 10, 3) + rand(6, 10, 3, seed=2, scale=0.1)
+    low = low.clone()
+    low[..., 2] = low[..., 2].clamp(min=0.0)
+    assert (free(low, z)[..., 2] < 0).any()
+    p = held(low, z)
+    assert (p[..., 2] >= 0).all() and (p[..., 2] == 0).any()
+    # High above the ground the two are the same model.
+    high = rand(6, 10, 3, seed=3, scale=5.0) + torch.tensor([0.0, 0.0, 5000.0])
+    torch.testing.assert_close(held(high, z), free(high, z))
+
+
+@pytest.mark.parametrize("kw", [{"noise_head": True}, {"noise_head": True, "noise_gate": True}])
+def test_direct_noise_paths_are_causal_and_export_to_onnx(
+    kw: dict[str, bool], tmp_path: Path
+) -> None:
+    from touchdown_models.export import _onnx_export
+
+    g = Generator(_steps_cfg(**kw), NORM).eval()
+    obs, z = rand(3, 10, 3), rand(3, 20, seed=1, scale=1.0)
+    z2 = z.clone()
+    z2[:, 8:10] += 1.0  # step 4's chunk
+    a, b = g(obs, z), g(obs, z2)
+    assert torch.equal(a[:, :4], b[:, :4]) and (a[:, 4] - b[:, 4]).abs().min() > 0
+    path = tmp_path / "g.onnx"
+    _onnx_export(g, (obs, z), path, ["obs", "z"], ["pred"])
+    got = session(path).run(None, {"obs": obs.numpy(), "z": z.numpy()})[0]
+    np.testing.assert_allclose(got, a.detach().numpy(), atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="noise_head"):
+        GanConfig(noise_gate=True, noise_dim=20, injection="steps")
+
+
 def test_energy_score_is_lowest_for_the_true_spread() -> None:
     # Truth ~ N(0, 1) per axis; samples from N(0, s^2): the score is minimal near s = 1 (proper),
     # unlike the variety loss, which rewards a wider spread, or L2, a collapsed one.

@@ -66,14 +66,24 @@ class GanConfig:
     # coordinate), also reach the output head directly: the simulated process adds uniform noise
     # to each tick's velocity, a box a Gaussian's smooth map cannot match at the last step.
     noise_head: bool = False
+    # Predicted positions are held at or above the ground (z >= 0 in the site frame), as the
+    # simulated process holds them: a landed drone's height is exactly 0, a point mass no smooth
+    # map of Gaussian noise makes.
+    ground: bool = False
+    # With noise_head: that direct noise is scaled per axis by a gate in (0, 1) read from the
+    # decoder's state, so it can vanish where the process clips (a descent at its limit has no
+    # vertical noise).
+    noise_gate: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {self.mode!r}")
         if self.injection not in INJECTIONS:
             raise ValueError(f"injection must be one of {INJECTIONS}, not {self.injection!r}")
+        if self.noise_gate and not self.noise_head:
+            raise ValueError("noise_gate needs noise_head")
         if self.noise_head and self.injection != "steps":
-            raise ValueError("noise_head needs per-step noise (injection \"steps\")")
+            raise ValueError('noise_head needs per-step noise (injection "steps")')
         if self.injection == "steps" and self.noise_dim % HORIZON != 0:
             raise ValueError(f"per-step noise needs noise_dim a multiple of {HORIZON}")
         if min(self.embedding, self.hidden, self.noise_dim, *self.gen_mlp, *self.dis_mlp) < 1:
@@ -100,6 +110,8 @@ class GanConfig:
             step_feature=bool(d.get("step_feature", False)),
             residual=bool(d.get("residual", False)),
             noise_head=bool(d.get("noise_head", False)),
+            noise_gate=bool(d.get("noise_gate", False)),
+            ground=bool(d.get("ground", False)),
         )
 
 
@@ -191,7 +203,13 @@ class Generator(_Scaled):
         self.context = mlp([h + ctx_noise, *cfg.gen_mlp, h])
         self.dec_embed = nn.Linear(self.in_dim, e)
         self.decoder = nn.LSTM(e + self.per_step + int(cfg.step_feature), h, batch_first=True)
-        self.head = nn.Linear(h + (2 * self.per_step if cfg.noise_head else 0), 3)
+        if cfg.noise_gate:
+            # The LSTM's output predicts the step; the noise enters scaled by a per-axis gate.
+            self.head = nn.Linear(h, 3)
+            self.noise_map = nn.Linear(2 * self.per_step, 3, bias=False)
+            self.gate = nn.Linear(h, 3)
+        else:
+            self.head = nn.Linear(h + (2 * self.per_step if cfg.noise_head else 0), 3)
 
     def encode(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """What the decoder needs: (h [B, H] the encoder's final hidden state, last_point [B, 3]
@@ -223,12 +241,19 @@ class Generator(_Scaled):
             x = x.unsqueeze(1)
             out, state = self.decoder(x, state)
             head_in = out[:, 0]
-            if self.cfg.noise_head:
-                head_in = torch.cat([head_in, zt, torch.erf(zt * _SQRT1_2)], dim=1)
-            step: Tensor = self.head(head_in)
+            if self.cfg.noise_gate:
+                noise = self.noise_map(torch.cat([zt, torch.erf(zt * _SQRT1_2)], dim=1))
+                step: Tensor = self.head(head_in) + torch.sigmoid(self.gate(head_in)) * noise
+            else:
+                if self.cfg.noise_head:
+                    head_in = torch.cat([head_in, zt, torch.erf(zt * _SQRT1_2)], dim=1)
+                step = self.head(head_in)
             if self.cfg.residual:
                 step = step + disp / self.disp_scale
             disp = step * self.disp_scale
+            if self.cfg.ground:
+                nxt = pos + disp
+                disp = torch.cat([nxt[:, :2], torch.relu(nxt[:, 2:])], dim=1) - pos
             pos = pos + disp
             steps.append(step)
             points.append(pos)

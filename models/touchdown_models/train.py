@@ -437,6 +437,14 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help="each step's noise and its uniform transform also feed the output head",
     )
     ap.add_argument(
+        "--ground", action="store_true", help="hold predicted positions at z >= 0 (the ground)"
+    )
+    ap.add_argument(
+        "--noise-gate",
+        action="store_true",
+        help="with --noise-head: that noise scaled per axis by a gate from the decoder's state",
+    )
+    ap.add_argument(
         "--energy-weights",
         choices=("uniform", "inverse", "inverse-square"),
         default="uniform",
@@ -541,7 +549,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             injection=a.injection,
             step_feature=a.step_feature,
             residual=a.residual,
-            noise_head=a.noise_head,
+            noise_head=a.noise_head or a.noise_gate,
+            noise_gate=a.noise_gate,
+            ground=a.ground,
         )
         norm = Normalization.from_data(train_np)
         opts = TrainOptions(
