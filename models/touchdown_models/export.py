@@ -222,10 +222,11 @@ graphs.
 ## Validation (after the last epoch)
 
 Per-point error ||pred_k - truth_k|| on the validation trajectories: of the mean of 20 noise
-draws (the point prediction; 10 antithetic pairs: the `gan` stage also stratifies them, see `touchdown eval --noise`), of a draw on
-average, of one draw (± std over trajectories), of the best of 20 (the draw with the lowest ADE
-per trajectory) and of constant velocity; and the spread's coverage (the share of truths nearer
-the 20 draws' mean than their 90th-percentile distance to it; see `touchdown eval`).
+draws (the point prediction; 10 antithetic pairs: the `gan` stage also stratifies them, see
+`touchdown eval --noise`), of a draw on average, of one draw (± std over trajectories), of the
+best of 20 (the draw with the lowest ADE per trajectory) and of constant velocity; and the
+spread's coverage (the share of truths nearer the 20 draws' mean than their 90th-percentile
+distance to it; see `touchdown eval`).
 
 | point | error of the mean of 20 | mean error of a draw | single | best of 20 | CV | coverage |
 |---|---|---|---|---|---|---|
