@@ -143,4 +143,28 @@ mod tests {
             }
         }
     }
+
+    /// Fresh simulated windows written and read back are the same flights, and the stratified
+    /// design's mean of 20 rollouts is nearer the truth than plain antithetic pairs' on them:
+    /// the gain `touchdown eval --noise` shows, resolved by 4,000 windows.
+    #[test]
+    fn stratified_rollouts_settle_faster_than_antithetic_pairs() {
+        let trajs = crate::sources::simulate::windows(Kind::Vertical, 4000, 5);
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("vertical-fresh.csv");
+        crate::data::write_windows(&path, &trajs).expect("write");
+        assert_eq!(read_windows(&path).expect("read back"), trajs);
+        let ade = |design: Design| {
+            let p = Process {
+                kind: Kind::Vertical,
+                seed: 9,
+                design,
+            };
+            crate::eval::evaluate_process(&trajs, &p, 20).columns[0]
+                .ade
+                .mean
+        };
+        let (plain, lhs) = (ade(Design::Antithetic), ade(Design::Lhs));
+        assert!(lhs < plain, "lhs {lhs:.4} vs antithetic {plain:.4}");
+    }
 }
