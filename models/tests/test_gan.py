@@ -412,3 +412,29 @@ def test_weights_file_rebuilds_the_exported_generator(trained: Path) -> None:
     want = session(trained / "generator.onnx").run(None, {"obs": obs.numpy(), "z": z.numpy()})[0]
     with torch.no_grad():
         np.testing.assert_allclose(g(obs, z).numpy(), want, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("true_gain", [2.0, 0.5])
+def test_calibration_recovers_the_noise_gain_that_made_the_truth(true_gain: float) -> None:
+    # Truths drawn from the model itself with its first step's noise scaled: calibration finds
+    # the gain, and every step's coverage ends near the target.
+    from touchdown_models.calibrate import calibrate, with_gains
+
+    torch.manual_seed(0)
+    g = Generator(_steps_cfg(), NORM).eval()
+    # Strong noise weights, so the gain is visible above the untrained network's small spread.
+    w = g.decoder.weight_ih_l0
+    assert isinstance(w, torch.Tensor)
+    with torch.no_grad():
+        w[:, -2:] *= 20.0
+    obs = rand(300, 10, 3, seed=4)
+    true_gains = [true_gain] + [1.0] * 9
+    with torch.no_grad():
+        fut = with_gains(g, true_gains)(obs, rand(300, 20, seed=5, scale=1.0))
+    val = torch.cat([obs, fut], dim=1)
+    gains, before, after = calibrate(g, val, samples=200, tolerance=0.03)
+    if true_gain > 1:
+        assert before[0] < 0.8 and gains[0] > 1.3
+    else:
+        assert before[0] > 0.97 and gains[0] < 0.8
+    assert all(abs(c - 0.9) <= 0.06 for c in after), after

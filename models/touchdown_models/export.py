@@ -188,6 +188,17 @@ def _card(
     index_txt = "" if meta["index"] is None else f", labelled by `{meta['index']}`"
     gap_txt = "" if meta["max_gap"] is None else f", max gap {meta['max_gap']} s"
     worst = max(diffs.values())
+    cal = meta.get("calibration")
+    cal_txt = (
+        "none"
+        if not cal
+        else f"per-step noise gains {' '.join(f'{v:.2f}' for v in cal['gains'])} fitted by "
+        f"`touchdown_models.calibrate` on the {cal['windows']} validation windows with "
+        f"{cal['samples']} samples (target coverage {cal['target']} ± {cal['tolerance']}): "
+        f"coverage {' '.join(f'{v:.2f}' for v in cal['coverage_before'])} before, "
+        f"{' '.join(f'{v:.2f}' for v in cal['coverage_after'])} after; the table below is "
+        "from training, before it"
+    )
     return f"""# GAN model `{FORMAT}` (mode `{cfg["mode"]}`)
 
 Trained by `touchdown_models.train` (code `{meta["code_version"]}`), exported by
@@ -211,6 +222,7 @@ graphs.
 - Normalisation: `{json.dumps(ck["normalization"])}`.
 - Generator {n_params(g)} parameters, discriminator {n_params(d)}.
 - Exported: {meta.get("selected", f"epoch {ck['epoch']}")}.
+- Noise calibration: {cal_txt}.
 - Training: `{json.dumps(opts)}`; {ck["epoch"]} epochs in {meta["train_seconds"]:.1f} s
   (one thread, validation excluded){"" if not resumed else f"; resumed after epochs {resumed}"}.
 - ONNX Runtime vs PyTorch on `parity.json`'s 8 inputs: max abs difference {worst:.3g}.

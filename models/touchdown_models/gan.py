@@ -70,6 +70,9 @@ class GanConfig:
     # simulated process holds them: a landed drone's height is exactly 0, a point mass no smooth
     # map of Gaussian noise makes.
     ground: bool = False
+    # Per decoder step, a gain on that step's noise chunk (empty: all 1), fitted after training by
+    # `touchdown_models.calibrate` so each step's spread covers the truth as often as it should.
+    noise_gain: tuple[float, ...] = ()
     # With noise_head: that direct noise is scaled per axis by a gate in (0, 1) read from the
     # decoder's state, so it can vanish where the process clips (a descent at its limit has no
     # vertical noise).
@@ -80,6 +83,8 @@ class GanConfig:
             raise ValueError(f"mode must be one of {MODES}, not {self.mode!r}")
         if self.injection not in INJECTIONS:
             raise ValueError(f"injection must be one of {INJECTIONS}, not {self.injection!r}")
+        if self.noise_gain and (self.injection != "steps" or len(self.noise_gain) != HORIZON):
+            raise ValueError(f"noise_gain needs per-step noise and {HORIZON} gains")
         if self.noise_gate and not self.noise_head:
             raise ValueError("noise_gate needs noise_head")
         if self.noise_head and self.injection != "steps":
@@ -93,6 +98,7 @@ class GanConfig:
         d = asdict(self)
         d["gen_mlp"] = list(self.gen_mlp)
         d["dis_mlp"] = list(self.dis_mlp)
+        d["noise_gain"] = list(self.noise_gain)
         return d
 
     @staticmethod
@@ -112,6 +118,7 @@ class GanConfig:
             noise_head=bool(d.get("noise_head", False)),
             noise_gate=bool(d.get("noise_gate", False)),
             ground=bool(d.get("ground", False)),
+            noise_gain=tuple(float(v) for v in d.get("noise_gain", ())),
         )
 
 
@@ -224,6 +231,9 @@ class Generator(_Scaled):
     ) -> tuple[Tensor, Tensor]:
         """(pred [B, 10, 3] raw absolute points, the same steps normalised [B, 10, 3])."""
         z = z * self.cfg.noise_scale
+        if self.cfg.noise_gain:
+            gain = torch.tensor(self.cfg.noise_gain, dtype=z.dtype)
+            z = z * gain.repeat_interleave(self.per_step)
         ctx: Tensor = self.context(h if self.per_step else torch.cat([h, z], dim=1))
         state = (ctx.unsqueeze(0), torch.zeros_like(ctx).unsqueeze(0))
         disp, pos = last_disp, last_point
