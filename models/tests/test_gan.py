@@ -198,6 +198,10 @@ def test_step_weights_fall_with_the_horizon_and_average_one() -> None:
         assert w is not None and w.shape == (10,)
         assert float(w.mean()) == pytest.approx(1.0)
         assert bool((w[1:] < w[:-1]).all()) and float(w[0] / w[-1]) == pytest.approx(ratio)
+    # "linear" rises instead: step 10 weighs ten times step 1.
+    w = step_weights("linear")
+    assert w is not None and float(w.mean()) == pytest.approx(1.0)
+    assert bool((w[1:] > w[:-1]).all()) and float(w[-1] / w[0]) == pytest.approx(10.0)
 
 
 def test_coverage_of_a_calibrated_sampler_is_near_its_rank() -> None:

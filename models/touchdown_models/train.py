@@ -210,11 +210,15 @@ def energy_score(samples: Tensor, truth: Tensor, weights: Tensor | None = None) 
 def step_weights(kind: str) -> Tensor | None:
     """None for "uniform"; for "inverse", 1/k for step k, for "inverse-square" 1/k^2 (scaled to
     mean 1): errors grow with the horizon, so without it the first steps, where a model is most
-    precise, weigh least."""
+    precise, weigh least. "linear" (k) is the other way: for the simulated sets' landing, where
+    the last steps are where a model is least precise relative to the best prediction."""
     if kind == "uniform":
         return None
     k = torch.arange(1, HORIZON + 1, dtype=torch.float32)
-    w = 1.0 / (k * k if kind == "inverse-square" else k)
+    if kind == "linear":
+        w = k
+    else:
+        w = 1.0 / (k * k if kind == "inverse-square" else k)
     return w / w.mean()
 
 
@@ -446,9 +450,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     ap.add_argument(
         "--energy-weights",
-        choices=("uniform", "inverse", "inverse-square"),
+        choices=("uniform", "inverse", "inverse-square", "linear"),
         default="uniform",
-        help="per step: 1, 1/k or 1/k^2",
+        help="per step: 1, 1/k, 1/k^2 or k",
     )
     ap.add_argument("--augment", choices=AUGMENTS, default="none", help="training symmetries")
     ap.add_argument("--lr-decay", choices=("none", "cosine"), default="cosine")
