@@ -392,6 +392,34 @@ pub fn bench_gan(
     if let Some(why) = py.as_ref().and_then(|v| v["torch_skipped"].as_str()) {
         println!("\nPyTorch skipped: {why}");
     }
+    // The stage also draws each window's noise (not in the model timings above).
+    let mut noise = Vec::new();
+    for design in [
+        touchdown::sampling::Design::Antithetic,
+        touchdown::sampling::Design::Lhs,
+    ] {
+        let mut runs = Vec::new();
+        for _ in 0..repeat {
+            let t = Instant::now();
+            for i in 0..1024u64 {
+                std::hint::black_box(touchdown::gan::window_noise(
+                    0,
+                    "bench",
+                    i,
+                    k,
+                    g.noise_dim,
+                    design,
+                ));
+            }
+            runs.push(t.elapsed().as_secs_f64() / 1024.0);
+        }
+        noise.push(format!("{design:?} {:.1} µs", median(runs) * 1e6));
+    }
+    println!(
+        "\nDrawing one window's noise ({k} x {}), median of {repeat} runs of 1024 windows: {}.",
+        g.noise_dim,
+        noise.join(", ")
+    );
     if let Some(opt) = py.as_ref().and_then(|v| v["optimizer"].as_object()) {
         println!(
             "\nONNX Runtime's graph optimiser on decoder.onnx (Python, encoder once, batch 64, µs a window; touchdown's sessions use ONNX Runtime's default, all):\n"
