@@ -160,6 +160,14 @@ id = "window"
 type = "parquet"
 inputs = ["window"]
 dir = "out2"
+
+[[stages]]
+id = "gan"
+type = "gan"
+input = "window"
+output = "prediction/gan"
+model = "models/gan-demo"
+noise = "sobol"
 "#,
     )
     .unwrap();
@@ -173,6 +181,9 @@ dir = "out2"
         format!("{f}:21:1: stages[2]: \"gmr\" (type \"no-such-stage\"): unknown stage type"),
         format!("{f}:27:1: sinks[0]: \"parquet\" (type \"parquet\"): unknown field `compresion`"),
         format!("{f}:34:1: duplicate id \"window\" (first at line 8)"),
+        format!(
+            "{f}:40:1: stages[3]: \"gan\" (type \"gan\"): unknown variant `sobol`, expected `antithetic` or `lhs`"
+        ),
     ] {
         assert!(err.contains(&want), "missing {want:?} in:\n{err}");
     }
