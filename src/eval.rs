@@ -409,4 +409,20 @@ mod tests {
         assert!(e.per_point.iter().all(|m| m.mean.abs() < 1e-12));
         assert_eq!(e.ade.n, 2);
     }
+
+    #[test]
+    fn paired_differences_are_per_trajectory_with_their_standard_error() {
+        // Truth at the origin; "base" is off by 1 on x everywhere, "other" by 2 on one
+        // trajectory and 4 on the other: differences 1 and 3, mean 2, sample std √2, SE 1.
+        let t: Trajectory = [[0.0; 3]; 20];
+        let at = |x: f64| [[x, 0.0, 0.0]; HORIZON];
+        let base = columns("gmr", &[t, t], &[at(1.0), at(1.0)]);
+        let other = columns("gan", &[t, t], &[at(2.0), at(4.0)]);
+        let text = paired_markdown(&[base.clone(), other], "gmr").expect("a gmr column");
+        assert!(text.contains("| point | gan |"), "{text}");
+        assert!(text.contains("| 1 | +2.000±1.000 |"), "{text}");
+        assert!(text.contains("| ADE | +2.000±1.000 |"), "{text}");
+        // Without the base column there is no table.
+        assert!(paired_markdown(&[base], "cv").is_none());
+    }
 }
