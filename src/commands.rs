@@ -399,18 +399,15 @@ pub fn bench_gan(
         touchdown::sampling::Design::Lhs,
     ] {
         let mut runs = Vec::new();
+        // As the stage draws it: appended to one batch buffer.
+        let mut buf: Vec<f32> = Vec::with_capacity(1024 * k * g.noise_dim);
         for _ in 0..repeat {
+            buf.clear();
             let t = Instant::now();
             for i in 0..1024u64 {
-                std::hint::black_box(touchdown::gan::window_noise(
-                    0,
-                    "bench",
-                    i,
-                    k,
-                    g.noise_dim,
-                    design,
-                ));
+                touchdown::gan::window_noise_into(&mut buf, 0, "bench", i, k, g.noise_dim, design);
             }
+            std::hint::black_box(&buf);
             runs.push(t.elapsed().as_secs_f64() / 1024.0);
         }
         noise.push(format!("{design:?} {:.1} µs", median(runs) * 1e6));

@@ -374,9 +374,10 @@ pub fn evaluate_gan(
 ) -> Result<GanEval, crate::onnx::OnnxError> {
     let d = g.noise_dim;
     evaluate_samples("gan", trajs, k, |first, obs| {
-        let z: Vec<f32> = (0..obs.len())
-            .flat_map(|i| crate::gan::window_noise(seed, "eval", (first + i) as u64, k, d, design))
-            .collect();
+        let mut z: Vec<f32> = Vec::with_capacity(obs.len() * k * d);
+        for i in 0..obs.len() {
+            crate::gan::window_noise_into(&mut z, seed, "eval", (first + i) as u64, k, d, design);
+        }
         g.predict(obs, &z, k)
     })
 }

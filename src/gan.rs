@@ -58,6 +58,21 @@ pub fn window_noise(
     d: usize,
     design: crate::sampling::Design,
 ) -> Vec<f32> {
+    let mut z = Vec::with_capacity(k * d);
+    window_noise_into(&mut z, seed, vehicle, seq, k, d, design);
+    z
+}
+
+/// [`window_noise`] appended to `out`: a batch's noise in one buffer, no per-window vector.
+pub fn window_noise_into(
+    out: &mut Vec<f32>,
+    seed: u64,
+    vehicle: &str,
+    seq: u64,
+    k: usize,
+    d: usize,
+    design: crate::sampling::Design,
+) {
     use rand::SeedableRng;
     // FNV-1a: a stable hash of the vehicle id (std's hasher is not stable across releases).
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -66,10 +81,11 @@ pub fn window_noise(
     }
     let mut rng =
         rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ h ^ seq.wrapping_mul(0x9e37_79b9_7f4a_7c15));
-    crate::sampling::symmetric_rows(&mut rng, design, k, d, crate::sampling::half_normal)
-        .into_iter()
-        .map(|v| v as f32)
-        .collect()
+    let start = out.len();
+    out.resize(start + k * d, 0.0);
+    crate::sampling::fill_symmetric_rows(&mut rng, design, &mut out[start..], d, |u| {
+        crate::sampling::half_normal(u) as f32
+    });
 }
 
 /// Predictions for one window: K samples and their mean.

@@ -9,6 +9,8 @@
 //!   (one coordinate at a time) part of the effect, even effects, which antithetic pairs cannot:
 //!   a trajectory's position is mostly a sum of per-step noise, so most of its variance goes.
 
+use std::ops::Neg;
+
 use rand::Rng;
 use rand::seq::SliceRandom;
 
@@ -36,16 +38,31 @@ pub enum Design {
 /// `k` rows of `d` symmetric noise values, row-major. `magnitude` maps u ~ U(0, 1) to |x| of one
 /// coordinate (for N(0, 1): √2·erf⁻¹(u); for U(−a, a): a·u), so each value is ±magnitude(u) with
 /// a fair sign. An odd `k` ends with one unpaired row.
-pub fn symmetric_rows<R: Rng>(
+pub fn symmetric_rows<R: Rng, T: Copy + Default + Neg<Output = T>>(
     rng: &mut R,
     design: Design,
     k: usize,
     d: usize,
-    magnitude: impl Fn(f64) -> f64,
-) -> Vec<f64> {
+    magnitude: impl Fn(f64) -> T,
+) -> Vec<T> {
+    let mut out = vec![T::default(); k * d];
+    fill_symmetric_rows(rng, design, &mut out, d, magnitude);
+    out
+}
+
+/// [`symmetric_rows`] into `out` (`out.len() / d` rows), so a caller batching many windows
+/// writes each window's noise in place.
+pub fn fill_symmetric_rows<R: Rng, T: Copy + Neg<Output = T>>(
+    rng: &mut R,
+    design: Design,
+    out: &mut [T],
+    d: usize,
+    magnitude: impl Fn(f64) -> T,
+) {
+    let k = out.len().checked_div(d).unwrap_or(0);
     let pairs = k / 2;
-    let mut out = vec![0.0; k * d];
     let mut strata: Vec<usize> = (0..pairs).collect();
+    let signed = |rng: &mut R, m: T| if rng.random::<bool>() { m } else { -m };
     for i in 0..d {
         if design == Design::Lhs {
             strata.shuffle(rng);
@@ -57,17 +74,15 @@ pub fn symmetric_rows<R: Rng>(
                 Design::Antithetic => u,
                 Design::Lhs => (stratum as f64 + u) / pairs as f64,
             };
-            let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
-            let x = sign * magnitude(q);
+            let x = signed(rng, magnitude(q));
             out[2 * p * d + i] = x;
             out[(2 * p + 1) * d + i] = -x;
         }
         if k % 2 == 1 {
-            let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
-            out[(k - 1) * d + i] = sign * magnitude(rng.random());
+            let m = magnitude(rng.random());
+            out[(k - 1) * d + i] = signed(rng, m);
         }
     }
-    out
 }
 
 /// |x| of a N(0, 1) value at quantile `u` of the half-normal: P(|Z| < x) = erf(x/√2).

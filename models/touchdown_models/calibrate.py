@@ -51,12 +51,10 @@ def held_out_windows(ck: dict[str, Any]) -> Tensor:
 
 
 @torch.no_grad()
-def step_coverage(g: Generator, val: Tensor, z: Tensor) -> list[float]:
-    """Coverage per step of the samples decoded from noise z [S, N, D]."""
-    obs, truth = val[:, :HORIZON], val[:, HORIZON:]
-    enc = g.encode(obs)
+def step_coverage(g: Generator, rep: list[Tensor], truth: Tensor, z: Tensor) -> list[float]:
+    """Coverage per step of the samples decoded from noise z [S, N, D]; `rep` is the encoder's
+    state of the N windows repeated S times (gains leave the encoder alone: encode once)."""
     s, n = z.shape[0], z.shape[1]
-    rep = [e.repeat(s, 1) for e in enc]
     preds = g.decode(rep[0], rep[1], rep[2], z.reshape(s * n, -1)).view(s, n, HORIZON, 3)
     return coverage90(preds, truth)
 
@@ -86,23 +84,30 @@ def calibrate(
         raise ValueError("calibration needs per-step noise (injection 'steps')")
     gen = torch.Generator().manual_seed(seed)
     z = torch.randn(samples, len(val), g.cfg.noise_dim, generator=gen)
+    truth = val[:, HORIZON:]
+    with torch.no_grad():
+        rep = [e.repeat(samples, 1) for e in g.encode(val[:, :HORIZON])]
+
+    def coverage(gains: list[float]) -> list[float]:
+        return step_coverage(with_gains(g, gains), rep, truth, z)
+
     gains = [1.0] * HORIZON
-    before = step_coverage(with_gains(g, gains), val, z)
+    before = coverage(gains)
     for t in range(HORIZON):
-        cov = step_coverage(with_gains(g, gains), val, z)[t]
+        cov = before[t] if t == 0 else coverage(gains)[t]
         if abs(cov - target) <= tolerance:
             continue
         lo, hi = bounds
         for _ in range(iters):
             mid = 0.5 * (lo + hi)
             gains[t] = mid
-            cov = step_coverage(with_gains(g, gains), val, z)[t]
+            cov = coverage(gains)[t]
             if cov > target:
                 hi = mid
             else:
                 lo = mid
         gains[t] = 0.5 * (lo + hi)
-    after = step_coverage(with_gains(g, gains), val, z)
+    after = coverage(gains)
     return gains, before, after
 
 

@@ -250,14 +250,17 @@ class Generator(_Scaled):
                 x = torch.cat([x, torch.full_like(x[:, :1], (t + 1) / HORIZON)], dim=1)
             x = x.unsqueeze(1)
             out, state = self.decoder(x, state)
-            head_in = out[:, 0]
+            h_t = out[:, 0]
+            if self.cfg.noise_head:  # noise_gate implies it
+                noise = torch.cat([zt, torch.erf(zt * _SQRT1_2)], dim=1)
             if self.cfg.noise_gate:
-                noise = self.noise_map(torch.cat([zt, torch.erf(zt * _SQRT1_2)], dim=1))
-                step: Tensor = self.head(head_in) + torch.sigmoid(self.gate(head_in)) * noise
+                step: Tensor = self.head(h_t) + torch.sigmoid(self.gate(h_t)) * self.noise_map(
+                    noise
+                )
+            elif self.cfg.noise_head:
+                step = self.head(torch.cat([h_t, noise], dim=1))
             else:
-                if self.cfg.noise_head:
-                    head_in = torch.cat([head_in, zt, torch.erf(zt * _SQRT1_2)], dim=1)
-                step = self.head(head_in)
+                step = self.head(h_t)
             if self.cfg.residual:
                 step = step + disp / self.disp_scale
             disp = step * self.disp_scale

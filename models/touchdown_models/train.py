@@ -350,7 +350,8 @@ class Trainer:
         gen = torch.Generator().manual_seed(self.opts.seed + 7919)
         obs, truth = val[:, :HORIZON], val[:, HORIZON:]
         enc = self.g.encode(obs)
-        # Antithetic pairs (z, -z), as touchdown draws them (gan::window_noise).
+        # Antithetic pairs (z, -z); touchdown also stratifies them (gan::window_noise), which
+        # only makes its mean of 20 settle faster than this one.
         zs: list[Tensor] = []
         for s in range(samples):
             zs.append(-zs[-1] if s % 2 == 1 else self.noise(len(val), gen))

@@ -14,7 +14,7 @@ use serde::Deserialize;
 use tracing::info;
 
 use crate::component::{BuildError, Component, ComponentError};
-use crate::gan::{Generator, window_noise};
+use crate::gan::{Generator, window_noise_into};
 use crate::msg::{Prediction, Window, now_ns};
 use crate::pipeline::BuildCx;
 use crate::runtime::{Io, Recv};
@@ -106,10 +106,18 @@ impl GanStage {
         }
         let obs: Vec<_> = batch.iter().map(|w| w.points).collect();
         let (k, d) = (self.cfg.samples, self.generator.noise_dim);
-        let z: Vec<f32> = batch
-            .iter()
-            .flat_map(|w| window_noise(self.cfg.seed, &w.vehicle, w.seq, k, d, self.cfg.noise))
-            .collect();
+        let mut z: Vec<f32> = Vec::with_capacity(batch.len() * k * d);
+        for w in batch.iter() {
+            window_noise_into(
+                &mut z,
+                self.cfg.seed,
+                &w.vehicle,
+                w.seq,
+                k,
+                d,
+                self.cfg.noise,
+            );
+        }
         let out = self
             .generator
             .predict(&obs, &z, k)
