@@ -35,10 +35,12 @@ ensure_python() {
   fi
   local reqs=("$ROOT/tests/peers/requirements.txt" "$ROOT/models/requirements.txt" "$ROOT/models/requirements-train.txt")
   if ! cat "${reqs[@]}" | cmp -s - "$stamp"; then
-    # torch from PyPI is a ~5 GB CUDA build (it runs on CPU): the first install takes minutes.
-    log "installing pinned Python packages (first time: torch, several minutes)"
-    "$ROOT/.venv/bin/pip" install --disable-pip-version-check -q "${reqs[@]/#/-r}"
-    "$ROOT/.venv/bin/pip" install --disable-pip-version-check -q --no-deps -e "$ROOT/models"
+    # torch from PyPI is a ~5 GB CUDA build (it runs on CPU): the first install takes minutes and
+    # about 6 GB of disk. No pip cache: it would keep a second copy of every wheel.
+    log "installing pinned Python packages (first time: torch, several minutes, ~6 GB)"
+    log "disk free before: $(df -h --output=avail "$ROOT" | tail -1 | tr -d ' ')"
+    "$ROOT/.venv/bin/pip" install --disable-pip-version-check --no-cache-dir -q "${reqs[@]/#/-r}"
+    "$ROOT/.venv/bin/pip" install --disable-pip-version-check --no-cache-dir -q --no-deps -e "$ROOT/models"
     cat "${reqs[@]}" > "$stamp"
   fi
 }
@@ -52,7 +54,7 @@ ensure_onnxruntime() {
     log "fetching ONNX Runtime $ORT_VERSION (PyPI wheel onnxruntime==$ORT_VERSION)"
     local tmp
     tmp="$(mktemp -d)"
-    python3 -m pip download --disable-pip-version-check -q --no-deps --only-binary=:all: \
+    python3 -m pip download --disable-pip-version-check --no-cache-dir -q --no-deps --only-binary=:all: \
       -d "$tmp" "onnxruntime==$ORT_VERSION"
     mkdir -p "$dir"
     python3 - "$tmp" "$dir" "$ORT_VERSION" <<'PY'
