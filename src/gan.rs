@@ -353,6 +353,8 @@ struct GanConfig {
     noise_head: bool,
     #[serde(default)]
     noise_gate: bool,
+    #[serde(default)]
+    pull: bool,
 }
 
 impl Generator {
@@ -369,7 +371,7 @@ impl Generator {
 
 impl Flops {
     /// From the training code's config JSON (embedding, hidden, noise_dim, gen_mlp, mode,
-    /// injection, step_feature, noise_head, noise_gate).
+    /// injection, step_feature, noise_head, noise_gate, pull).
     pub fn of_config(text: &str) -> Result<Flops, serde_json::Error> {
         let c: GanConfig = serde_json::from_str(text)?;
         let input = if c.mode == "paper" { 3.0 } else { 6.0 };
@@ -399,6 +401,8 @@ impl Flops {
         } else {
             2.0 * h * 3.0
         };
+        // pull: each step adds a per-axis multiple of its start position (a multiply and an add).
+        let head = head + if c.pull { 2.0 * 3.0 } else { 0.0 };
         Ok(Flops {
             encoder: (HORIZON - 1) as f64 * (2.0 * input * e + lstm(e)),
             decoder: context + HORIZON as f64 * (2.0 * input * e + lstm(step_in) + head),
@@ -575,5 +579,7 @@ mod tests {
             with(r#","noise_head":true,"noise_gate":true"#).decoder - s.decoder,
             10.0 * (2.0 * 8.0 * 3.0 + 2.0 * 128.0 * 3.0)
         );
+        // The pull: a multiply and an add per axis and step.
+        assert_eq!(with(r#","pull":true"#).decoder - s.decoder, 10.0 * 2.0 * 3.0);
     }
 }

@@ -179,6 +179,36 @@ def test_direct_noise_paths_are_causal_and_export_to_onnx(
         GanConfig(noise_gate=True, noise_dim=20, injection="steps")
 
 
+def test_pull_starts_as_the_plain_model_and_a_full_pull_cancels_the_position(
+    tmp_path: Path,
+) -> None:
+    from touchdown_models.export import _onnx_export
+
+    torch.manual_seed(0)
+    plain = Generator(_steps_cfg(), NORM).eval()
+    pulled = Generator(GanConfig(**{**_steps_cfg().to_json(), "pull": True}), NORM).eval()
+    missing = pulled.load_state_dict(plain.state_dict(), strict=False).missing_keys
+    assert missing == ["pull"]
+    obs, z = rand(4, 10, 3, scale=30.0), rand(4, 20, seed=1, scale=1.0)
+    torch.testing.assert_close(pulled(obs, z), plain(obs, z))  # zero at the start of training
+    # A pull of -1 at the last step: that step lands where its own head alone puts it, whatever
+    # the point it starts from.
+    with torch.no_grad():
+        pulled.pull[9] = -1.0
+        far = obs + torch.tensor([500.0, -300.0, 80.0])
+    _, steps = pulled.rollout(*pulled.encode(obs), z)
+    _, steps_far = pulled.rollout(*pulled.encode(far), z)
+    head = (steps[:, 9] * pulled.disp_scale, steps_far[:, 9] * pulled.disp_scale)
+    assert (pulled(obs, z)[:, 9] - head[0]).abs().max() < 1e-3
+    assert (pulled(far, z)[:, 9] - head[1]).abs().max() < 1e-3
+    path = tmp_path / "g.onnx"
+    _onnx_export(pulled, (obs, z), path, ["obs", "z"], ["pred"])
+    got = session(path).run(None, {"obs": obs.numpy(), "z": z.numpy()})[0]
+    np.testing.assert_allclose(got, pulled(obs, z).detach().numpy(), atol=1e-3, rtol=1e-5)
+    with pytest.raises(ValueError, match="pull"):
+        GanConfig(mode="paper", pull=True)
+
+
 def test_energy_score_is_lowest_for_the_true_spread() -> None:
     # Truth ~ N(0, 1) per axis; samples from N(0, s^2): the score is minimal near s = 1 (proper),
     # unlike the variety loss, which rewards a wider spread, or L2, a collapsed one.

@@ -12,6 +12,8 @@ post-processing.
   instead, chunk t fed beside decoder step t's input (the context MLP then sees only the
   encoder's state): fresh randomness at every step, as the simulated process draws every tick.
   With `noise_head` each chunk (and its uniform transform) also enters that step's output head.
+  With `pull` each step's displacement also adds a learned per-step multiple of the position it
+  starts from (the pad is the origin), the form of the simulated process's velocity.
 - Discriminator: the same kind of encoder over the 19 steps of a 20-point trajectory, then an MLP
   to one logit ("real" high).
 - mode "paper": every step's input is its displacement only (translation-invariant, as the
@@ -77,6 +79,12 @@ class GanConfig:
     # decoder's state, so it can vanish where the process clips (a descent at its limit has no
     # vertical noise).
     noise_gate: bool = False
+    # Each decoder step's displacement also gets a learned per-step, per-axis multiple of the
+    # position it starts from (the pad at the origin; zero at the start of training). The
+    # simulated process's velocity is (goal - pos) / (ticks left): a multiple -1/10 .. -1 of the
+    # position, which an LSTM reproduces only approximately (at the last step the whole position
+    # must cancel, and what it leaks biases the landing point).
+    pull: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -85,6 +93,8 @@ class GanConfig:
             raise ValueError(f"injection must be one of {INJECTIONS}, not {self.injection!r}")
         if self.noise_gain and (self.injection != "steps" or len(self.noise_gain) != HORIZON):
             raise ValueError(f"noise_gain needs per-step noise and {HORIZON} gains")
+        if self.pull and self.mode != "pad":
+            raise ValueError('pull needs the pad-relative mode ("pad")')
         if self.noise_gate and not self.noise_head:
             raise ValueError("noise_gate needs noise_head")
         if self.noise_head and self.injection != "steps":
@@ -119,6 +129,7 @@ class GanConfig:
             noise_gate=bool(d.get("noise_gate", False)),
             ground=bool(d.get("ground", False)),
             noise_gain=tuple(float(v) for v in d.get("noise_gain", ())),
+            pull=bool(d.get("pull", False)),
         )
 
 
@@ -217,6 +228,8 @@ class Generator(_Scaled):
             self.gate = nn.Linear(h, 3)
         else:
             self.head = nn.Linear(h + (2 * self.per_step if cfg.noise_head else 0), 3)
+        if cfg.pull:
+            self.pull = nn.Parameter(torch.zeros(HORIZON, 3))
 
     def encode(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """What the decoder needs: (h [B, H] the encoder's final hidden state, last_point [B, 3]
@@ -264,6 +277,8 @@ class Generator(_Scaled):
             if self.cfg.residual:
                 step = step + disp / self.disp_scale
             disp = step * self.disp_scale
+            if self.cfg.pull:
+                disp = disp + self.pull[t] * pos
             if self.cfg.ground:
                 nxt = pos + disp
                 disp = torch.cat([nxt[:, :2], torch.relu(nxt[:, 2:])], dim=1) - pos

@@ -450,6 +450,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help="with --noise-head: that noise scaled per axis by a gate from the decoder's state",
     )
     ap.add_argument(
+        "--pull",
+        action="store_true",
+        help="each step's displacement adds a learned per-step multiple of its start position",
+    )
+    ap.add_argument(
         "--energy-weights",
         choices=("uniform", "inverse", "inverse-square", "linear"),
         default="uniform",
@@ -557,6 +562,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             noise_head=a.noise_head or a.noise_gate,
             noise_gate=a.noise_gate,
             ground=a.ground,
+            pull=a.pull,
         )
         norm = Normalization.from_data(train_np)
         opts = TrainOptions(
