@@ -580,6 +580,9 @@ mod tests {
             10.0 * (2.0 * 8.0 * 3.0 + 2.0 * 128.0 * 3.0)
         );
         // The pull: a multiply and an add per axis and step.
-        assert_eq!(with(r#","pull":true"#).decoder - s.decoder, 10.0 * 2.0 * 3.0);
+        assert_eq!(
+            with(r#","pull":true"#).decoder - s.decoder,
+            10.0 * 2.0 * 3.0
+        );
     }
 }

@@ -268,6 +268,19 @@ def test_energy_training_is_deterministic_and_learns() -> None:
     assert np.mean(fa[-5:]) < 0.8 * np.mean(fa[:5]), fa
 
 
+def test_the_pull_learns_at_its_own_rate_through_the_cosine_schedule() -> None:
+    cfg = GanConfig(**{**_steps_cfg().to_json(), "pull": True})
+    opts = TrainOptions(lr=1e-3, lr_decay="cosine", epochs=3, pull_lr_scale=10.0, batch=8)
+    tr = Trainer(cfg, NORM, opts)
+    pull = next(p for n, p in tr.g.named_parameters() if n == "pull")
+    groups = tr.opt_g.param_groups
+    assert [len(g["params"]) for g in groups] == [len(list(tr.g.parameters())) - 1, 1]
+    assert groups[1]["params"][0] is pull and groups[1]["lr"] == pytest.approx(1e-2)
+    tr.epoch(rand(8, 20, 3, seed=4), 2)  # the last epoch: the schedule's floor, lr / 20
+    assert groups[0]["lr"] == pytest.approx(5e-5) and groups[1]["lr"] == pytest.approx(5e-4)
+    assert bool((pull != 0).any())  # it trained
+
+
 def test_dihedral_augmentation_is_a_symmetry_of_the_square() -> None:
     t = rand(400, 20, 3, seed=8)
     a = dihedral(t, torch.Generator().manual_seed(0))

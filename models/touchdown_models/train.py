@@ -182,6 +182,9 @@ class TrainOptions:
     energy_k: int = 8
     energy_weights: str = "uniform"
     adv_weight: float = 1.0
+    # With the generator's pull: its learning rate is lr times this. The pull has 30 values that
+    # must travel to about -1 at the last step while the cosine schedule shrinks every step.
+    pull_lr_scale: float = 1.0
 
 
 LOSSES = ("l2", "energy")
@@ -260,7 +263,14 @@ class Trainer:
         self.cfg, self.norm, self.opts = cfg, norm, opts
         self.g = Generator(cfg, norm)
         self.d = Discriminator(cfg, norm)
-        self.opt_g = torch.optim.Adam(self.g.parameters(), lr=opts.lr)
+        pull = [p for n, p in self.g.named_parameters() if n == "pull"]
+        rest = [p for n, p in self.g.named_parameters() if n != "pull"]
+        groups: list[dict[str, Any]] = [{"params": rest, "lr_scale": 1.0}]
+        if pull:
+            groups.append({"params": pull, "lr_scale": opts.pull_lr_scale})
+        for group in groups:
+            group["lr"] = opts.lr * group["lr_scale"]
+        self.opt_g = torch.optim.Adam(groups, lr=opts.lr)
         self.opt_d = torch.optim.Adam(self.d.parameters(), lr=opts.lr)
 
     def noise(self, n: int, gen: torch.Generator) -> Tensor:
@@ -328,7 +338,7 @@ class Trainer:
             lr = self.opts.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * frac)))
             for opt in (self.opt_g, self.opt_d):
                 for group in opt.param_groups:
-                    group["lr"] = lr
+                    group["lr"] = lr * group.get("lr_scale", 1.0)
         gen = torch.Generator().manual_seed(self.opts.seed * 1_000_003 + epoch)
         order = torch.randperm(len(train), generator=gen)
         sums: dict[str, float] = {}
@@ -453,6 +463,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--pull",
         action="store_true",
         help="each step's displacement adds a learned per-step multiple of its start position",
+    )
+    ap.add_argument(
+        "--pull-lr-scale", type=float, default=1.0, help="with --pull: its learning rate x this"
     )
     ap.add_argument(
         "--energy-weights",
@@ -581,6 +594,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             epochs=a.epochs,
             augment=a.augment,
             energy_weights=a.energy_weights,
+            pull_lr_scale=a.pull_lr_scale,
         )
 
     trainer = Trainer(cfg, norm, opts)
