@@ -28,6 +28,7 @@ from touchdown_models.train import (
     energy_score,
     load_dataset,
     main,
+    parse_args,
     split_by_flight,
     step_weights,
 )
@@ -279,6 +280,11 @@ def test_the_pull_learns_at_its_own_rate_through_the_cosine_schedule() -> None:
     tr.epoch(rand(8, 20, 3, seed=4), 2)  # the last epoch: the schedule's floor, lr / 20
     assert groups[0]["lr"] == pytest.approx(5e-5) and groups[1]["lr"] == pytest.approx(5e-4)
     assert bool((pull != 0).any())  # it trained
+    ok = parse_args(["--data", "x.csv", "--out", "o", "--pull", "--pull-lr-scale", "10"])
+    assert ok.pull and ok.pull_lr_scale == 10.0
+    for bad in (["--pull-lr-scale", "10"], ["--pull", "--pull-lr-scale", "0"]):
+        with pytest.raises(SystemExit):
+            parse_args(["--data", "x.csv", "--out", "o", *bad])
 
 
 def test_dihedral_augmentation_is_a_symmetry_of_the_square() -> None:

@@ -505,6 +505,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     a = ap.parse_args(argv)
     if not 0.0 < a.val_fraction < 1.0:
         ap.error("--val-fraction must be in (0, 1)")
+    if a.pull_lr_scale <= 0 or (a.pull_lr_scale != 1.0 and not a.pull):
+        ap.error("--pull-lr-scale must be positive, and needs --pull")
     if a.epochs < 0 or a.batch < 1 or a.stride < 1 or a.d_steps < 0:
         ap.error("--epochs, --batch, --stride, --d-steps must be positive")
     return a
