@@ -191,6 +191,7 @@ def _card(
     # A window file's rows carry no time, so a model trained without --dt can be given its
     # step afterwards (metadata only: the training is the same).
     dt_note = " (declared after training)" if meta.get("dt_declared_after_training") else ""
+    dt_txt = f"{_dt_text(meta['dt'])}{gap_txt}{dt_note}"
     cal = meta.get("calibration")
     cal_txt = (
         "none"
@@ -212,7 +213,7 @@ graphs.
 ## Data and split
 
 - Files: {files_txt} ({meta["kind"]}{index_txt}).
-- dt: {_dt_text(meta["dt"])}{gap_txt}{dt_note}; stride {meta["stride"]} (every n-th trajectory of a flight);
+- dt: {dt_txt}; stride {meta["stride"]} (every n-th trajectory of a flight);
   excluded flights: {", ".join(meta["exclude_flights"]) or "none"}.
 - Split: {meta["split"]["text"]}.
 - {meta["n_train"]} training trajectories from {meta["n_train_flights"]} flights,
