@@ -459,6 +459,24 @@ def test_every_graph_carries_the_metadata(trained: Path) -> None:
     assert (trained / "MODEL.md").read_text().startswith("# GAN model")
 
 
+def test_export_declares_the_step_of_a_window_model_only(trained: Path, tmp_path: Path) -> None:
+    from touchdown_models.export import export
+
+    ck = torch.load(trained / "best.pt", weights_only=True)
+    ck["meta"]["dt"] = None  # trained without --dt
+    torch.save(ck, tmp_path / "no-dt.pt")
+    export(tmp_path / "no-dt.pt", tmp_path / "out", dt=0.5)
+    props = {p.key: p.value for p in onnx.load(str(tmp_path / "out/decoder.onnx")).metadata_props}
+    assert props["dt"] == "0.5"
+    card = (tmp_path / "out/MODEL.md").read_text()
+    assert "- dt: 0.5 (declared after training)" in card and "--dt 0.5" in card
+    ck["meta"]["kind"] = "flights"  # a flight model's dt is its resampling step: not declarable
+    torch.save(ck, tmp_path / "flights.pt")
+    for path, dt in ((tmp_path / "flights.pt", 0.5), (tmp_path / "no-dt.pt", 0.0)):
+        with pytest.raises(ValueError, match="only a positive step"):
+            export(path, tmp_path / "refused", dt=dt)
+
+
 def test_weights_file_rebuilds_the_exported_generator(trained: Path) -> None:
     g = load_generator(trained / "weights.pt")
     obs, z = rand(4, 10, 3, seed=5), rand(4, 4, seed=6, scale=1.0)

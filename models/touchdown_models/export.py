@@ -188,9 +188,9 @@ def _card(
     index_txt = "" if meta["index"] is None else f", labelled by `{meta['index']}`"
     gap_txt = "" if meta["max_gap"] is None else f", max gap {meta['max_gap']} s"
     worst = max(diffs.values())
-    # A window file's rows carry no time, so a model trained without --dt can be given its
-    # step afterwards (metadata only: the training is the same).
-    dt_note = " (declared after training)" if meta.get("dt_declared_after_training") else ""
+    declared = meta.get("dt_declared_after_training")
+    dt_note = " (declared after training)" if declared else ""
+    dt_arg = f" --dt {meta['dt']:g}" if declared else ""
     dt_txt = f"{_dt_text(meta['dt'])}{gap_txt}{dt_note}"
     cal = meta.get("calibration")
     cal_txt = (
@@ -254,15 +254,26 @@ From the directory it was run in (the export runs at the end of training):
 
 ```sh
 {argv}
-python -m touchdown_models.export {checkpoint} {out_dir}
+python -m touchdown_models.export {checkpoint} {out_dir}{dt_arg}
 ```
 """
 
 
-def export(checkpoint: Path, out_dir: Path) -> list[Path]:
-    """Writes the four graphs, parity.json and MODEL.md to out_dir; returns their paths."""
+def export(checkpoint: Path, out_dir: Path, dt: float | None = None) -> list[Path]:
+    """Writes the four graphs, parity.json and MODEL.md to out_dir; returns their paths.
+
+    `dt` declares the step of a model trained on window files without `--dt`: their rows carry
+    no time, so the step is metadata only and the training is the same. A flight model's dt is
+    its resampling step, fixed by its training, so it is refused there."""
     torch.set_num_threads(1)
     ck: dict[str, Any] = torch.load(checkpoint, weights_only=True)
+    if dt is not None:
+        if ck["meta"]["kind"] != "windows" or not dt > 0:
+            raise ValueError(
+                f"--dt {dt}: only a positive step, for a model trained on window files"
+                f" (this one: {ck['meta']['kind']})"
+            )
+        ck["meta"] = {**ck["meta"], "dt": dt, "dt_declared_after_training": True}
     g, d = load_models(ck)
     cfg = g.cfg
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -350,10 +361,17 @@ def export(checkpoint: Path, out_dir: Path) -> list[Path]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
+    dt: float | None = None
+    if len(args) == 4 and args[2] == "--dt":
+        dt = float(args[3])
+        args = args[:2]
     if len(args) != 2 or args[0] in ("-h", "--help"):
-        print("usage: python -m touchdown_models.export CHECKPOINT OUT_DIR", file=sys.stderr)
+        print(
+            "usage: python -m touchdown_models.export CHECKPOINT OUT_DIR [--dt SECONDS]",
+            file=sys.stderr,
+        )
         return 2
-    for p in export(Path(args[0]), Path(args[1])):
+    for p in export(Path(args[0]), Path(args[1]), dt):
         print(f"wrote {p} ({p.stat().st_size} bytes)", file=sys.stderr)
     return 0
 
