@@ -104,6 +104,9 @@ pub enum Command {
         /// How a window's K noise rows (GAN) or rollouts (process) depend on each other.
         #[arg(long, value_enum, default_value = "lhs")]
         noise: touchdown::sampling::Design,
+        /// Rollouts per trajectory for --model floor.
+        #[arg(long, default_value_t = 2000)]
+        floor_samples: usize,
         /// Print the paper's Table 1 columns (GAN, GMR) beside ours.
         #[arg(long)]
         paper: bool,
@@ -135,6 +138,9 @@ pub enum EvalModel {
     /// The simulated sets' own generating process (vertical, linear): the floor and the
     /// calibrated spread any sampler is judged against.
     Process,
+    /// The best point prediction on a simulated set: the geometric median of many independent
+    /// rollouts of its process (`--floor-samples`).
+    Floor,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

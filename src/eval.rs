@@ -399,6 +399,19 @@ pub fn evaluate_process(trajs: &[Trajectory], p: &crate::process::Process, k: us
     }
 }
 
+/// The floor on a simulated set: per trajectory, the geometric median of `k` rollouts of its
+/// generating process, the best point prediction under per-point
+/// displacement error. Its errors on a finite set are themselves a draw, so another model can
+/// beat it at a point by chance; the paired table shows by how much.
+pub fn evaluate_floor(trajs: &[Trajectory], p: &crate::process::Process, k: usize) -> ModelEval {
+    let preds: Vec<[Point; HORIZON]> = trajs
+        .iter()
+        .enumerate()
+        .map(|(i, t)| crate::gan::median_of(&p.sample(i as u64, &split(t).0, k).samples))
+        .collect();
+    columns(&format!("floor (median of {k})"), trajs, &preds)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

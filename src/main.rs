@@ -176,6 +176,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             spread_samples,
             seed,
             noise,
+            floor_samples,
             paper,
             format,
         } => {
@@ -194,7 +195,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                             .context("--model gmr needs --gmr-model FILE")?;
                         predictors.push(Box::new(touchdown::gmr::model::GmrModel::load(path)?));
                     }
-                    EvalModel::Gan | EvalModel::Process => {}
+                    EvalModel::Gan | EvalModel::Process | EvalModel::Floor => {}
                 }
             }
             let mut gan = match (models.contains(&EvalModel::Gan), gan_model.as_deref()) {
@@ -269,6 +270,20 @@ fn dispatch(cli: Cli) -> Result<()> {
                         coverage.push((format!("process, {k} samples"), pe.coverage90));
                     }
                 }
+                if models.contains(&EvalModel::Floor) {
+                    if floor_samples == 0 {
+                        bail!("--floor-samples must be >= 1");
+                    }
+                    let mut p =
+                        touchdown::process::Process::for_path(path, seed).with_context(|| {
+                            format!(
+                                "--model floor: {} names neither vertical nor linear",
+                                path.display()
+                            )
+                        })?;
+                    p.design = noise;
+                    evals.push(touchdown::eval::evaluate_floor(&trajs, &p, floor_samples));
+                }
                 if paper {
                     evals.extend(
                         touchdown::eval::paper_columns(path)
@@ -311,6 +326,14 @@ fn dispatch(cli: Cli) -> Result<()> {
                     touchdown::report::render::Format::Markdown => {
                         println!("{}", touchdown::eval::markdown(path, n, &evals));
                         if let Some(t) = touchdown::eval::paired_markdown(&evals, "gmr") {
+                            println!("{t}");
+                        }
+                        // How far each model is from the best possible point prediction.
+                        if let Some(t) = models
+                            .contains(&EvalModel::Floor)
+                            .then(|| format!("floor (median of {floor_samples})"))
+                            .and_then(|f| touchdown::eval::paired_markdown(&evals, &f))
+                        {
                             println!("{t}");
                         }
                         if let Some(t) = &scores {

@@ -144,6 +144,45 @@ mod tests {
         }
     }
 
+    /// `touchdown eval --model floor`: the geometric median of many rollouts is the issue's
+    /// floor on the vertical val set (tighter than the mean's 2% above), and at some points a
+    /// model fitted to the data does better on these 300 windows than that best prediction, by
+    /// chance: the floor is an expectation, each point's error on a finite set a draw.
+    #[test]
+    fn the_floor_is_the_median_of_rollouts_and_a_draw_on_a_finite_set() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let path = root.join("../shared/data/vertical/val.csv");
+        let trajs = read_windows(&path).expect("val file");
+        let p = Process::for_path(&path, 0).expect("kind from path");
+        let floor = crate::eval::evaluate_floor(&trajs, &p, 1000);
+        assert_eq!(floor.model, "floor (median of 1000)");
+        let want = [
+            6.66, 8.37, 9.63, 10.44, 10.70, 11.12, 10.87, 9.81, 8.27, 6.37,
+        ];
+        for (k, w) in want.iter().enumerate() {
+            let got = floor.per_point[k].mean;
+            assert!(
+                (got - w).abs() <= 0.01 * w,
+                "point {}: floor {got:.3}, issue's {w}",
+                k + 1
+            );
+        }
+        let gmr = crate::gmr::model::GmrModel::load(&root.join("models/gmr-vertical/gmr.json"))
+            .expect("shipped GMR");
+        let g = crate::eval::evaluate(&trajs, &gmr);
+        let beaten: Vec<usize> = (0..HORIZON)
+            .filter(|&k| g.per_point[k].mean < floor.per_point[k].mean)
+            .map(|k| k + 1)
+            .collect();
+        assert!(!beaten.is_empty(), "GMR beats the floor at no point");
+        assert!(
+            g.ade.mean > floor.ade.mean,
+            "GMR's ADE {} below the floor's {}",
+            g.ade.mean,
+            floor.ade.mean
+        );
+    }
+
     /// Fresh simulated windows written and read back are the same flights, and the stratified
     /// design's mean of 20 rollouts is nearer the truth than plain antithetic pairs' on them:
     /// the gain `touchdown eval --noise` shows, resolved by 4,000 windows.
