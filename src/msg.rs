@@ -201,6 +201,21 @@ impl Message for EndOfStream {
     const SCHEMA: &'static str = "touchdown.eos.v1";
 }
 
+/// A producer's start-up probe, published on its topic's root until every consumer has answered
+/// it on [`crate::bus::topic::ready_key`]: an answer proves the data route from producer to
+/// consumer, which a liveliness token alone does not. Told apart from end of stream by its
+/// encoding; consumers answer it and never pass it on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Probe {
+    /// Component id of the producer.
+    pub producer: String,
+}
+
+impl Message for Probe {
+    const SCHEMA: &'static str = "touchdown.probe.v1";
+}
+
 /// Host wall-clock time, ns since the Unix epoch.
 pub fn now_ns() -> i64 {
     std::time::SystemTime::now()
@@ -295,6 +310,9 @@ mod tests {
             ..p
         });
         check_schema(&EndOfStream {
+            producer: "x".into(),
+        });
+        check_schema(&Probe {
             producer: "x".into(),
         });
     }

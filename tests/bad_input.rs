@@ -255,6 +255,16 @@ fn malformed_frames_on_the_bus_are_counted_by_the_stage_that_reads_them() {
         touchdown::bus::zenoh::await_alive(&session, "bad", &ids, Duration::from_secs(30))
             .await
             .unwrap();
+        touchdown::bus::zenoh::await_routes(
+            &session,
+            "bad",
+            &Topic::Position,
+            "replay",
+            &ids,
+            Duration::from_secs(30),
+        )
+        .await
+        .unwrap();
         let session2 = session.clone();
         tokio::task::spawn_blocking(move || {
             let mut out =

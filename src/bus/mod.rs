@@ -35,7 +35,8 @@ pub struct BusConfig {
     /// zenoh multicast scouting; off by default so nothing leaves the host unasked.
     #[serde(default)]
     pub multicast_scouting: bool,
-    /// Seconds a producer waits for its consumers' liveliness tokens before it starts.
+    /// Seconds a producer waits for its consumers' liveliness tokens, and then for their answers
+    /// to its probe, before it starts.
     #[serde(default = "default_startup_timeout")]
     pub startup_timeout: f64,
     /// Length of each component's input queue (messages).
@@ -116,4 +117,12 @@ pub enum BusError {
     Put { key: String, why: String },
     #[error("consumers not alive after {secs} s: {missing:?} (start them, or check bus.connect)")]
     StartupTimeout { secs: f64, missing: Vec<String> },
+    #[error(
+        "consumers of {topic} alive but not reached by its data after {secs} s: {missing:?} (connect this process to theirs directly: zenoh peers do not route for each other)"
+    )]
+    NoRoute {
+        secs: f64,
+        topic: String,
+        missing: Vec<String>,
+    },
 }

@@ -6,6 +6,8 @@
 //! | end of stream of one producer | `touchdown/<site>/<topic>` (the topic's root) |
 //! | a subscription to a topic | `touchdown/<site>/<topic>/**` (matches the root too) |
 //! | a component's liveliness token | `touchdown/<site>/health/<component>` |
+//! | a start-up probe of one producer | `touchdown/<site>/<topic>` (the root, encoding `touchdown.probe.v1`) |
+//! | a consumer's answer to it | `touchdown/<site>/ready/<producer>/<consumer>` |
 //!
 //! `<topic>` is `position`, `window`, `prediction/<model>` or `score`. Keeping end-of-stream on the
 //! topic's root means one subscription, and so one ordered queue, carries both the data and
@@ -71,6 +73,16 @@ pub fn health_all(site: &str) -> String {
     format!("{PREFIX}/{site}/health/*")
 }
 
+/// Key a consumer answers a producer's start-up probe on.
+pub fn ready_key(site: &str, producer: &str, consumer: &str) -> String {
+    format!("{PREFIX}/{site}/ready/{producer}/{consumer}")
+}
+
+/// Key expression matching every answer to `producer`'s probes.
+pub fn ready_all(site: &str, producer: &str) -> String {
+    format!("{PREFIX}/{site}/ready/{producer}/*")
+}
+
 impl fmt::Display for Topic {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -123,6 +135,8 @@ mod tests {
         assert_eq!(t.vehicle_of("pad1", "touchdown/pad1/prediction/cv"), None);
         assert_eq!(Topic::Position.key("s", "v"), "touchdown/s/position/v");
         assert_eq!(health_key("s", "win"), "touchdown/s/health/win");
+        assert_eq!(ready_key("s", "win", "gan"), "touchdown/s/ready/win/gan");
+        assert_eq!(ready_all("s", "win"), "touchdown/s/ready/win/*");
     }
 
     #[test]

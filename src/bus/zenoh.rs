@@ -11,7 +11,7 @@ use zenoh::sample::SampleKind;
 use zenoh::{Config, Session};
 
 use super::{BusConfig, BusError, Mode, Topic, topic};
-use crate::msg::{EndOfStream, Message};
+use crate::msg::{EndOfStream, Message, Probe};
 
 /// Opens the process's zenoh session as `cfg` says.
 pub async fn open(cfg: &BusConfig) -> Result<Session, BusError> {
@@ -55,21 +55,39 @@ pub struct Delivery {
     pub payload: Vec<u8>,
 }
 
-/// Subscribes `topic` and forwards every sample into `tx`, tagged with `input`.
+/// Subscribes `topic` for component `consumer` and forwards every sample into `tx`, tagged with
+/// `input`. A producer's start-up probe is answered on its ready key instead (see
+/// [`await_routes`]) and never reaches the queue.
 ///
 /// The callback blocks while the queue is full: that is the back-pressure.
 pub async fn subscribe(
     session: &Session,
     site: &str,
     topic: &Topic,
+    consumer: &str,
     input: usize,
     tx: flume::Sender<Delivery>,
 ) -> Result<Subscriber<()>, BusError> {
     let key = topic.subscription(site);
+    let probe = encoding_of::<Probe>();
+    let (answer, site, consumer) = (session.clone(), site.to_string(), consumer.to_string());
     session
         .declare_subscriber(key.clone())
         .callback(move |sample| {
             if sample.kind() != SampleKind::Put {
+                return;
+            }
+            if *sample.encoding() == probe {
+                match Probe::decode(&sample.payload().to_bytes()) {
+                    Ok(p) => {
+                        let key = topic::ready_key(&site, &p.producer, &consumer);
+                        // A lost answer is answered again at the producer's next probe.
+                        if let Err(e) = answer.put(key, Vec::<u8>::new()).wait() {
+                            tracing::debug!(error = %e, "probe answer not sent");
+                        }
+                    }
+                    Err(e) => tracing::warn!(key = %sample.key_expr(), error = %e, "malformed probe, ignored"),
+                }
                 return;
             }
             let d = Delivery {
@@ -158,6 +176,74 @@ impl Output {
                 why: e.to_string(),
             })
     }
+}
+
+/// How often a producer repeats its probe while consumers have not answered.
+const PROBE_EVERY: Duration = Duration::from_millis(50);
+
+/// Publishes `producer`'s probe on `topic`'s root until every component in `consumers` has
+/// answered it, or `timeout` passes. An answer means the consumer's subscriber received a sample
+/// this session published on the topic: the data route exists, so nothing published after this
+/// returns is lost at start-up.
+pub async fn await_routes(
+    session: &Session,
+    site: &str,
+    topic: &Topic,
+    producer: &str,
+    consumers: &BTreeSet<String>,
+    timeout: Duration,
+) -> Result<(), BusError> {
+    if consumers.is_empty() {
+        return Ok(());
+    }
+    let key = topic::ready_all(site, producer);
+    let answers = session
+        .declare_subscriber(key.clone())
+        .await
+        .map_err(|e| BusError::Declare {
+            what: "probe answer subscriber",
+            key,
+            why: e.to_string(),
+        })?;
+    let root = topic.root(site);
+    let probe = Probe {
+        producer: producer.to_string(),
+    }
+    .encode();
+    let mut missing = consumers.clone();
+    let started = tokio::time::Instant::now();
+    let deadline = started + timeout;
+    let mut probes = 0u32;
+    while !missing.is_empty() {
+        if tokio::time::Instant::now() >= deadline {
+            return Err(BusError::NoRoute {
+                secs: timeout.as_secs_f64(),
+                topic: topic.to_string(),
+                missing: missing.into_iter().collect(),
+            });
+        }
+        session
+            .put(root.clone(), probe.clone())
+            .encoding(encoding_of::<Probe>())
+            .await
+            .map_err(|e| BusError::Put {
+                key: root.clone(),
+                why: e.to_string(),
+            })?;
+        probes += 1;
+        let next = (tokio::time::Instant::now() + PROBE_EVERY).min(deadline);
+        while !missing.is_empty() {
+            let Ok(Ok(sample)) = tokio::time::timeout_at(next, answers.recv_async()).await else {
+                break;
+            };
+            if let Some(id) = sample.key_expr().as_str().rsplit('/').next() {
+                missing.remove(id);
+            }
+        }
+    }
+    // More than one probe means data sent at the first would have been lost by someone.
+    tracing::info!(%topic, producer, probes, ms = started.elapsed().as_millis() as u64, "every consumer reached");
+    Ok(())
 }
 
 /// Waits until every component in `ids` has its liveliness token on `site`.

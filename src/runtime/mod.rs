@@ -4,7 +4,8 @@
 //! Start-up: every selected component is built first (a bad file or config fails here, before
 //! anything runs), then subscribes its inputs and declares its liveliness token
 //! `touchdown/<site>/health/<id>`; a component starts producing only once every consumer of its
-//! output (per the pipeline file) is alive, so no message is published before it can be heard.
+//! output (per the pipeline file) is alive and has answered its probe on the output's own key
+//! (`bus::zenoh::await_routes`), so no message is published before it can be heard.
 //! Shutdown: the first SIGINT/SIGTERM stops the sources (in `stage` mode of a non-source, the
 //! stage itself); the rest drain and end on end-of-stream. A second signal stops every
 //! component, each after handing on what it had already queued.
@@ -19,7 +20,7 @@ use tracing::{Instrument, error, info, info_span};
 
 pub use io::{Counters, Incoming, Io, Recv};
 
-use crate::bus::zenoh::{Output, await_alive, open, subscribe};
+use crate::bus::zenoh::{Output, await_alive, await_routes, open, subscribe};
 use crate::bus::{BusError, Topic, topic::health_key};
 use crate::component::{BuildError, ComponentError};
 use crate::msg::{Position, Prediction, Score, Window};
@@ -99,7 +100,7 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
         let mut subs = Vec::new();
         let mut inputs = Vec::new();
         for (i, t) in e.inputs.iter().enumerate() {
-            subs.push(subscribe(&session, &p.site, t, i, tx.clone()).await?);
+            subs.push(subscribe(&session, &p.site, t, &e.id, i, tx.clone()).await?);
             inputs.push((t.clone(), p.producers(t)));
         }
         drop(tx);
@@ -139,6 +140,21 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
         Duration::from_secs_f64(p.bus.startup_timeout),
     )
     .await?;
+    // Alive is not yet reachable: each output's data must be heard by each of its consumers.
+    for (e, ..) in &prepared {
+        if let Some(t) = &e.output {
+            await_routes(
+                &session,
+                &p.site,
+                t,
+                &e.id,
+                &p.consumers(t),
+                Duration::from_secs_f64(p.bus.startup_timeout),
+            )
+            .await?;
+        }
+    }
+    info!("routes to consumers checked");
 
     let mut running = Vec::new();
     for (e, c, mut io, subs, stop_tx) in prepared {
