@@ -138,8 +138,8 @@ pub enum EvalModel {
     /// The simulated sets' own generating process (vertical, linear): the floor and the
     /// calibrated spread any sampler is judged against.
     Process,
-    /// The best point prediction on a simulated set: the geometric median of many independent
-    /// rollouts of its process (`--floor-samples`).
+    /// The best point prediction on a simulated set: the geometric median of many rollouts of
+    /// its process (`--floor-samples`, drawn with the `--noise` design).
     Floor,
 }
 

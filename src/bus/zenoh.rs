@@ -241,7 +241,7 @@ pub async fn await_routes(
             }
         }
     }
-    // More than one probe means data sent at the first would have been lost by someone.
+    // More than one probe: a route was missing at the first, or an answer was slow.
     tracing::info!(%topic, producer, probes, ms = started.elapsed().as_millis() as u64, "every consumer reached");
     Ok(())
 }
