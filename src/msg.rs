@@ -204,12 +204,13 @@ impl Message for EndOfStream {
 /// A producer's start-up probe, published on its topic's root until every consumer has answered
 /// it on [`crate::bus::topic::ready_key`]: an answer proves the data route from producer to
 /// consumer, which a liveliness token alone does not. Told apart from end of stream by its
-/// encoding; consumers answer it and never pass it on.
+/// encoding, and by its field: a subscriber that ignores encodings and reads every root-key
+/// payload as end of stream rejects it as malformed instead of ending the input.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Probe {
-    /// Component id of the producer.
-    pub producer: String,
+    /// Component id of the producer that is starting.
+    pub probe_from: String,
 }
 
 impl Message for Probe {
@@ -313,8 +314,23 @@ mod tests {
             producer: "x".into(),
         });
         check_schema(&Probe {
-            producer: "x".into(),
+            probe_from: "x".into(),
         });
+    }
+
+    /// Both go to a topic's root key: a reader that decodes every root payload as end of stream
+    /// (an older build, a client ignoring encodings) must not take a probe for one.
+    #[test]
+    fn a_probe_never_decodes_as_end_of_stream() {
+        let probe = Probe {
+            probe_from: "window".into(),
+        };
+        assert_eq!(Probe::decode(&probe.encode()).unwrap(), probe);
+        assert!(EndOfStream::decode(&probe.encode()).is_err());
+        let eos = EndOfStream {
+            producer: "window".into(),
+        };
+        assert!(Probe::decode(&eos.encode()).is_err());
     }
 
     #[test]

@@ -103,6 +103,17 @@ async fn an_alive_consumer_the_data_cannot_reach_is_named() {
     await_alive(&producer, site, &both, Duration::from_secs(30))
         .await
         .unwrap();
+    // The one that hears answers (with time to spare under load), then both with a short wait.
+    await_routes(
+        &producer,
+        site,
+        &Topic::Window,
+        "window",
+        &ids(&["gan"]),
+        Duration::from_secs(30),
+    )
+    .await
+    .unwrap();
     let err = await_routes(
         &producer,
         site,

@@ -35,8 +35,8 @@ pub struct BusConfig {
     /// zenoh multicast scouting; off by default so nothing leaves the host unasked.
     #[serde(default)]
     pub multicast_scouting: bool,
-    /// Seconds a producer waits for its consumers' liveliness tokens, and then for their answers
-    /// to its probe, before it starts.
+    /// Seconds a process waits for its producers' consumers to be alive, and as long again for
+    /// their answers to the producers' probes, before it fails.
     #[serde(default = "default_startup_timeout")]
     pub startup_timeout: f64,
     /// Length of each component's input queue (messages).

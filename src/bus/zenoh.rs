@@ -80,7 +80,7 @@ pub async fn subscribe(
             if *sample.encoding() == probe {
                 match Probe::decode(&sample.payload().to_bytes()) {
                     Ok(p) => {
-                        let key = topic::ready_key(&site, &p.producer, &consumer);
+                        let key = topic::ready_key(&site, &p.probe_from, &consumer);
                         // A lost answer is answered again at the producer's next probe.
                         if let Err(e) = answer.put(key, Vec::<u8>::new()).wait() {
                             tracing::debug!(error = %e, "probe answer not sent");
@@ -207,7 +207,7 @@ pub async fn await_routes(
         })?;
     let root = topic.root(site);
     let probe = Probe {
-        producer: producer.to_string(),
+        probe_from: producer.to_string(),
     }
     .encode();
     let mut missing = consumers.clone();
@@ -241,7 +241,8 @@ pub async fn await_routes(
             }
         }
     }
-    // More than one probe: a route was missing at the first, or an answer was slow.
+    // More than one probe: a route (there, or back for the answer) was missing at the first, or
+    // an answer was slow.
     tracing::info!(%topic, producer, probes, ms = started.elapsed().as_millis() as u64, "every consumer reached");
     Ok(())
 }

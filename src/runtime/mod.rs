@@ -141,17 +141,12 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
     )
     .await?;
     // Alive is not yet reachable: each output's data must be heard by each of its consumers.
+    // One deadline for all outputs, so a process waits startup_timeout at most, not per output.
+    let deadline = Instant::now() + Duration::from_secs_f64(p.bus.startup_timeout);
     for (e, ..) in &prepared {
         if let Some(t) = &e.output {
-            await_routes(
-                &session,
-                &p.site,
-                t,
-                &e.id,
-                &p.consumers(t),
-                Duration::from_secs_f64(p.bus.startup_timeout),
-            )
-            .await?;
+            let left = deadline.saturating_duration_since(Instant::now());
+            await_routes(&session, &p.site, t, &e.id, &p.consumers(t), left).await?;
         }
     }
     info!("routes to consumers checked");
