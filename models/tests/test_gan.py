@@ -477,6 +477,38 @@ def test_export_declares_the_step_of_a_window_model_only(trained: Path, tmp_path
             export(path, tmp_path / "refused", dt=dt)
 
 
+def test_model_card_of_a_calibrated_checkpoint_gives_the_calibration_step(
+    trained: Path, tmp_path: Path
+) -> None:
+    from touchdown_models.export import export
+
+    ck = torch.load(trained / "best.pt", weights_only=True)
+    ck["meta"]["calibration"] = {
+        "gains": [1.0] * 10,
+        "coverage_before": [0.9] * 10,
+        "coverage_after": [0.9] * 10,
+        "samples": 300,
+        "target": 0.9,
+        "tolerance": 0.025,
+        "windows": 16,
+        "checkpoint": "run/best.pt",
+        "seed": 3,
+    }
+    torch.save(ck, tmp_path / "calibrated.pt")
+    export(tmp_path / "calibrated.pt", tmp_path / "out")
+    lines = (tmp_path / "out/MODEL.md").read_text().split("## Reproduce")[1].splitlines()
+    cal = [ln for ln in lines if ln.startswith("python -m touchdown_models.calibrate")]
+    want = f"run/best.pt {tmp_path / 'calibrated.pt'} --samples 300 --target 0.9"
+    assert len(cal) == 1 and want in cal[0] and cal[0].endswith("--seed 3"), lines
+    # Between training and export, in that order.
+    order = [ln.split()[2] for ln in lines if ln.startswith("python -m")]
+    assert order == [
+        "touchdown_models.train",
+        "touchdown_models.calibrate",
+        "touchdown_models.export",
+    ]
+
+
 def test_weights_file_rebuilds_the_exported_generator(trained: Path) -> None:
     g = load_generator(trained / "weights.pt")
     obs, z = rand(4, 10, 3, seed=5), rand(4, 4, seed=6, scale=1.0)

@@ -146,6 +146,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "target": a.target,
             "tolerance": a.tolerance,
             "windows": len(val),
+            # What the model card's reproduce lines need.
+            "checkpoint": str(a.checkpoint),
+            "seed": a.seed,
         },
     }
     a.out.parent.mkdir(parents=True, exist_ok=True)

@@ -203,6 +203,14 @@ def _card(
         f"{' '.join(f'{v:.2f}' for v in cal['coverage_after'])} after; the table below is "
         "from training, before it"
     )
+    # A calibrated checkpoint is made from a trained one: that step belongs in the reproduce lines.
+    cal_cmd = (
+        ""
+        if not cal or "checkpoint" not in cal
+        else f"python -m touchdown_models.calibrate {cal['checkpoint']} {checkpoint} "
+        f"--samples {cal['samples']} --target {cal['target']} --tolerance {cal['tolerance']} "
+        f"--seed {cal['seed']}\n"
+    )
     return f"""# GAN model `{FORMAT}` (mode `{cfg["mode"]}`)
 
 Trained by `touchdown_models.train` (code `{meta["code_version"]}`), exported by
@@ -254,7 +262,7 @@ From the directory it was run in (the export runs at the end of training):
 
 ```sh
 {argv}
-python -m touchdown_models.export {checkpoint} {out_dir}{dt_arg}
+{cal_cmd}python -m touchdown_models.export {checkpoint} {out_dir}{dt_arg}
 ```
 """
 
