@@ -203,7 +203,7 @@ impl Message for EndOfStream {
 
 /// A producer's start-up probe, published on its topic's root until every consumer has answered
 /// it on [`crate::bus::topic::ready_key`]: an answer proves the data route from producer to
-/// consumer, which a liveliness token alone does not. Told apart from end of stream by its
+/// consumer, which a liveliness token only suggests. Told apart from end of stream by its
 /// encoding, and by its field: a subscriber that ignores encodings and reads every root-key
 /// payload as end of stream rejects it as malformed instead of ending the input.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

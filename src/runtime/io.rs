@@ -48,6 +48,7 @@ pub struct Io {
     rx: flume::Receiver<Delivery>,
     stop: flume::Receiver<()>,
     stopping: bool,
+    warned_pending: bool,
     inputs: Vec<Input>,
     output: Option<Output>,
     counters: Counters,
@@ -68,6 +69,7 @@ impl Io {
             rx,
             stop,
             stopping: false,
+            warned_pending: false,
             inputs: inputs
                 .into_iter()
                 .map(|(topic, pending)| Input { topic, pending })
@@ -141,7 +143,10 @@ impl Io {
                 // Stopping: hand over what is already queued (accepted data is never lost), then end.
                 match self.rx.try_recv() {
                     Ok(d) => Some(d),
-                    Err(_) => return Recv::End,
+                    Err(_) => {
+                        self.warn_pending();
+                        return Recv::End;
+                    }
                 }
             } else {
                 enum Ev {
@@ -169,6 +174,20 @@ impl Io {
             let Some(d) = got else { return Recv::End };
             if let Some(m) = self.accept(d) {
                 return Recv::Msg(m);
+            }
+        }
+    }
+
+    /// Ending on a stop with inputs still open: names the producers whose end of stream never
+    /// came, once (what an operator needs when a stage had to be stopped by hand).
+    fn warn_pending(&mut self) {
+        if self.warned_pending || self.all_ended() {
+            return;
+        }
+        self.warned_pending = true;
+        for i in &self.inputs {
+            if !i.pending.is_empty() {
+                warn!(topic = %i.topic, producers = ?i.pending, received = self.counters.received, "stopped before end of stream from");
             }
         }
     }

@@ -92,8 +92,17 @@ impl Guard {
 }
 
 impl Drop for Guard {
+    /// A process still running when its test ends (a failure) gets SIGTERM first, so a stage
+    /// logs its counters and what it was still waiting for, then SIGKILL after 5 s.
     fn drop(&mut self) {
         if let Some(c) = self.0.as_mut() {
+            let _ = Command::new("kill")
+                .args(["-TERM", &c.id().to_string()])
+                .status();
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while Instant::now() < deadline && matches!(c.try_wait(), Ok(None)) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
             let _ = c.kill();
             let _ = c.wait();
         }
