@@ -7,7 +7,7 @@ use std::collections::BTreeSet;
 use std::time::Duration;
 
 use common::free_port;
-use touchdown::bus::zenoh::{Output, await_alive, await_routes, open, subscribe};
+use touchdown::bus::zenoh::{Drain, Output, await_alive, await_routes, open, subscribe};
 use touchdown::bus::{BusConfig, BusError, Topic, topic::health_key};
 use touchdown::msg::{EndOfStream, Message, Position};
 
@@ -138,4 +138,56 @@ async fn an_alive_consumer_the_data_cannot_reach_is_named() {
     );
     producer.close().await.unwrap();
     consumers.close().await.unwrap();
+}
+
+/// The end: a consumer confirms each producer's end of stream on receipt, so the producer's
+/// process can close its session knowing nothing was left on the link; one that never gets it
+/// is named once the wait is over.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn consumers_confirm_the_end_of_stream_before_the_producer_closes() {
+    let site = "routes3";
+    let port = free_port();
+    let consumer = open(&peer(Some(port), &[])).await.unwrap();
+    // Room for all of it: a full queue would hold the end of stream back (back-pressure).
+    let (tx, rx) = flume::bounded(256);
+    let _sub = subscribe(&consumer, site, &Topic::Score, "sink", 0, tx)
+        .await
+        .unwrap();
+    let _token = consumer
+        .liveliness()
+        .declare_token(health_key(site, "sink"))
+        .await
+        .unwrap();
+
+    let producer = open(&peer(None, &[port])).await.unwrap();
+    let sink = ids(&["sink"]);
+    let wait = Duration::from_secs(30);
+    await_alive(&producer, site, &sink, wait).await.unwrap();
+    await_routes(&producer, site, &Topic::Score, "score", &sink, wait)
+        .await
+        .unwrap();
+    let drain = Drain::declare(&producer, site, "score", ids(&["sink", "gone"]))
+        .await
+        .unwrap();
+    let p = producer.clone();
+    tokio::task::spawn_blocking(move || {
+        let mut out = Output::new::<Position>(p, site, Topic::Score);
+        for _ in 0..100 {
+            out.put("uas1", b"{}".to_vec()).unwrap();
+        }
+        out.end("score").unwrap();
+    })
+    .await
+    .unwrap();
+    // "sink" confirms; "gone" never subscribed, so it is named after the wait.
+    assert_eq!(drain.wait(Duration::from_secs(3)).await, vec!["gone"]);
+    // The receipt came after the consumer had queued all 100 and the end of stream.
+    let got: Vec<_> = rx.drain().collect();
+    assert_eq!(got.len(), 101);
+    assert_eq!(
+        EndOfStream::decode(&got[100].payload).unwrap().producer,
+        "score"
+    );
+    producer.close().await.unwrap();
+    consumer.close().await.unwrap();
 }

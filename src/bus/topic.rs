@@ -8,6 +8,7 @@
 //! | a component's liveliness token | `touchdown/<site>/health/<component>` |
 //! | a start-up probe of one producer | `touchdown/<site>/<topic>` (the root, encoding `touchdown.probe.v1`) |
 //! | a consumer's answer to it | `touchdown/<site>/ready/<producer>/<consumer>` |
+//! | a consumer's receipt of a producer's end of stream | `touchdown/<site>/done/<producer>/<consumer>` |
 //!
 //! `<topic>` is `position`, `window`, `prediction/<model>` or `score`. Keeping end-of-stream on the
 //! topic's root means one subscription, and so one ordered queue, carries both the data and
@@ -78,6 +79,17 @@ pub fn ready_key(site: &str, producer: &str, consumer: &str) -> String {
     format!("{PREFIX}/{site}/ready/{producer}/{consumer}")
 }
 
+/// Key a consumer confirms on that it received `producer`'s end of stream (so everything before
+/// it): the producer's process waits for these before it closes its session.
+pub fn done_key(site: &str, producer: &str, consumer: &str) -> String {
+    format!("{PREFIX}/{site}/done/{producer}/{consumer}")
+}
+
+/// Key expression matching every confirmation of `producer`'s end of stream.
+pub fn done_all(site: &str, producer: &str) -> String {
+    format!("{PREFIX}/{site}/done/{producer}/*")
+}
+
 /// Key expression matching every answer to `producer`'s probes.
 pub fn ready_all(site: &str, producer: &str) -> String {
     format!("{PREFIX}/{site}/ready/{producer}/*")
@@ -137,6 +149,8 @@ mod tests {
         assert_eq!(health_key("s", "win"), "touchdown/s/health/win");
         assert_eq!(ready_key("s", "win", "gan"), "touchdown/s/ready/win/gan");
         assert_eq!(ready_all("s", "win"), "touchdown/s/ready/win/*");
+        assert_eq!(done_key("s", "win", "gan"), "touchdown/s/done/win/gan");
+        assert_eq!(done_all("s", "win"), "touchdown/s/done/win/*");
     }
 
     #[test]

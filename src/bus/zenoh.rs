@@ -57,7 +57,9 @@ pub struct Delivery {
 
 /// Subscribes `topic` for component `consumer` and forwards every sample into `tx`, tagged with
 /// `input`. A producer's start-up probe is answered on its ready key instead (see
-/// [`await_routes`]) and never reaches the queue.
+/// [`await_routes`]) and never reaches the queue. A producer's end of stream is queued and then
+/// confirmed on its done key (see [`Drain`]): samples of one producer arrive in order, so
+/// everything it sent before is queued too.
 ///
 /// The callback blocks while the queue is full: that is the back-pressure.
 pub async fn subscribe(
@@ -70,6 +72,7 @@ pub async fn subscribe(
 ) -> Result<Subscriber<()>, BusError> {
     let key = topic.subscription(site);
     let probe = encoding_of::<Probe>();
+    let eos = encoding_of::<EndOfStream>();
     let (answer, site, consumer) = (session.clone(), site.to_string(), consumer.to_string());
     session
         .declare_subscriber(key.clone())
@@ -95,8 +98,17 @@ pub async fn subscribe(
                 key: sample.key_expr().as_str().to_string(),
                 payload: sample.payload().to_bytes().into_owned(),
             };
+            let end = (*sample.encoding() == eos)
+                .then(|| EndOfStream::decode(&d.payload).ok())
+                .flatten();
             // A send fails only once the component has stopped reading; nothing to do then.
             let _ = tx.send(d);
+            if let Some(end) = end {
+                let key = topic::done_key(&site, &end.producer, &consumer);
+                if let Err(e) = answer.put(key, Vec::<u8>::new()).wait() {
+                    tracing::warn!(error = %e, "end of stream receipt not sent");
+                }
+            }
         })
         .await
         .map_err(|e| BusError::Declare {
@@ -175,6 +187,61 @@ impl Output {
                 key,
                 why: e.to_string(),
             })
+    }
+}
+
+/// Receipts of one producer's end of stream. Declared before the producer starts, so none is
+/// missed; waited on after it has ended and before its process closes the session, because
+/// closing drops what is still queued on the links (a slow consumer's tail was lost so).
+pub struct Drain {
+    producer: String,
+    consumers: BTreeSet<String>,
+    receipts: Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+}
+
+impl Drain {
+    pub async fn declare(
+        session: &Session,
+        site: &str,
+        producer: &str,
+        consumers: BTreeSet<String>,
+    ) -> Result<Self, BusError> {
+        let key = topic::done_all(site, producer);
+        let receipts =
+            session
+                .declare_subscriber(key.clone())
+                .await
+                .map_err(|e| BusError::Declare {
+                    what: "end of stream receipt subscriber",
+                    key,
+                    why: e.to_string(),
+                })?;
+        Ok(Self {
+            producer: producer.to_string(),
+            consumers,
+            receipts,
+        })
+    }
+
+    /// Waits until every consumer has confirmed the end of stream, or `timeout`; returns those
+    /// that did not (stopped, or gone).
+    pub async fn wait(self, timeout: Duration) -> Vec<String> {
+        let mut missing = self.consumers;
+        let deadline = tokio::time::Instant::now() + timeout;
+        while !missing.is_empty() {
+            let Ok(Ok(sample)) =
+                tokio::time::timeout_at(deadline, self.receipts.recv_async()).await
+            else {
+                break;
+            };
+            if let Some(id) = sample.key_expr().as_str().rsplit('/').next() {
+                missing.remove(id);
+            }
+        }
+        if missing.is_empty() {
+            tracing::debug!(producer = %self.producer, "every consumer confirmed the end of stream");
+        }
+        missing.into_iter().collect()
     }
 }
 

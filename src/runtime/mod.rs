@@ -6,6 +6,9 @@
 //! `touchdown/<site>/health/<id>`; a component starts producing only once every consumer of its
 //! output (per the pipeline file) is alive and has answered its probe on the output's own key
 //! (`bus::zenoh::await_routes`), so no message is published before it can be heard.
+//! End: before the session closes, each producer waits (up to `startup_timeout`) for its
+//! consumers' receipts of its end of stream (`bus::zenoh::Drain`), because closing drops what is
+//! still queued on the links.
 //! Shutdown: the first SIGINT/SIGTERM stops the sources (in `stage` mode of a non-source, the
 //! stage itself); the rest drain and end on end-of-stream. A second signal stops every
 //! component, each after handing on what it had already queued.
@@ -20,7 +23,7 @@ use tracing::{Instrument, error, info, info_span};
 
 pub use io::{Counters, Incoming, Io, Recv};
 
-use crate::bus::zenoh::{Output, await_alive, await_routes, open, subscribe};
+use crate::bus::zenoh::{Drain, Output, await_alive, await_routes, open, subscribe};
 use crate::bus::{BusError, Topic, topic::health_key};
 use crate::component::{BuildError, ComponentError};
 use crate::msg::{Position, Prediction, Score, Window};
@@ -95,6 +98,7 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
 
     let mut prepared = Vec::new();
     let mut tokens = Vec::new();
+    let mut drains = Vec::new();
     for (e, c) in built {
         let (tx, rx) = flume::bounded(p.bus.queue);
         let mut subs = Vec::new();
@@ -110,6 +114,9 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
             Topic::Prediction { .. } => Output::new::<Prediction>(session.clone(), &p.site, t),
             Topic::Score => Output::new::<Score>(session.clone(), &p.site, t),
         });
+        if let Some(t) = &e.output {
+            drains.push(Drain::declare(&session, &p.site, &e.id, p.consumers(t)).await?);
+        }
         let key = health_key(&p.site, &e.id);
         let token = session
             .liveliness()
@@ -179,7 +186,7 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
         });
     }
 
-    supervise(&mut running)
+    let signals = supervise(&mut running)
         .instrument(info_span!("runtime"))
         .await;
 
@@ -201,6 +208,20 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
             error,
         });
     }
+    // Closing the session drops what is still queued on its links: first let every consumer
+    // confirm it has each producer's end of stream (and so all before it). Not after a second
+    // signal, which asks to stop now.
+    let drain_for = if signals > 1 {
+        Duration::ZERO
+    } else {
+        Duration::from_secs_f64(p.bus.startup_timeout)
+    };
+    for d in drains {
+        let missing = d.wait(drain_for).await;
+        if !missing.is_empty() {
+            tracing::warn!(consumers = ?missing, "no receipt of the end of stream from these consumers (stopped or gone?): what was still in flight to them may be lost");
+        }
+    }
     drop(tokens);
     let _ = session.close().await;
     if failed.is_empty() {
@@ -210,8 +231,8 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
     }
 }
 
-/// Waits for every component to end, turning signals into stops.
-async fn supervise(running: &mut [Running]) {
+/// Waits for every component to end, turning signals into stops; returns how many signals came.
+async fn supervise(running: &mut [Running]) -> u32 {
     let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
         Ok(s) => Some(s),
         Err(e) => {
@@ -222,7 +243,7 @@ async fn supervise(running: &mut [Running]) {
     let mut signals = 0;
     loop {
         if running.iter().all(|r| r.handle.is_finished()) {
-            return;
+            return signals;
         }
         let got_signal = tokio::select! {
             _ = tokio::signal::ctrl_c() => true,
