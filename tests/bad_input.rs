@@ -265,6 +265,10 @@ fn malformed_frames_on_the_bus_are_counted_by_the_stage_that_reads_them() {
         )
         .await
         .unwrap();
+        // Declared before the end of stream is sent, waited on before the session closes.
+        let drain = touchdown::bus::zenoh::Drain::declare(&session, "bad", "replay", ids.clone())
+            .await
+            .unwrap();
         let session2 = session.clone();
         tokio::task::spawn_blocking(move || {
             let mut out =
@@ -295,6 +299,7 @@ fn malformed_frames_on_the_bus_are_counted_by_the_stage_that_reads_them() {
         })
         .await
         .unwrap();
+        assert!(drain.wait(Duration::from_secs(30)).await.is_empty());
         session.close().await.unwrap();
     });
     assert!(window.wait(Duration::from_secs(60)).success());
