@@ -253,15 +253,19 @@ fn dispatch(cli: Cli) -> Result<()> {
                         coverage.push((format!("gan, {k} samples"), ge.coverage90));
                     }
                 }
-                if models.contains(&EvalModel::Process) {
-                    let mut p =
-                        touchdown::process::Process::for_path(path, seed).with_context(|| {
+                // The simulated set's own process, for --model process and --model floor.
+                let process_for = |what: &str| {
+                    touchdown::process::Process::for_path(path, seed)
+                        .map(|p| touchdown::process::Process { design: noise, ..p })
+                        .with_context(|| {
                             format!(
-                                "--model process: {} names neither vertical nor linear",
+                                "--model {what}: {} names neither vertical nor linear",
                                 path.display()
                             )
-                        })?;
-                    p.design = noise;
+                        })
+                };
+                if models.contains(&EvalModel::Process) {
+                    let p = process_for("process")?;
                     for &k in &counts {
                         let pe = touchdown::eval::evaluate_process(&trajs, &p, k);
                         if k == samples {
@@ -274,14 +278,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                     if floor_samples == 0 {
                         bail!("--floor-samples must be >= 1");
                     }
-                    let mut p =
-                        touchdown::process::Process::for_path(path, seed).with_context(|| {
-                            format!(
-                                "--model floor: {} names neither vertical nor linear",
-                                path.display()
-                            )
-                        })?;
-                    p.design = noise;
+                    let p = process_for("floor")?;
                     evals.push(touchdown::eval::evaluate_floor(&trajs, &p, floor_samples));
                 }
                 if paper {

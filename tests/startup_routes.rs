@@ -29,15 +29,21 @@ fn ids(v: &[&str]) -> BTreeSet<String> {
     v.iter().map(|s| s.to_string()).collect()
 }
 
-/// The consumer answers the probe from its subscriber, and the probes never reach its queue:
-/// the first thing it gets is the data published after the check, then the end of stream.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_consumer_answers_probes_and_queues_only_data() {
-    let site = "routes1";
+/// A consumer "sink" on `topic` (queue of `queue`) and a producer session connected to it, past
+/// both start-up waits: what each end-to-end test starts from.
+struct Linked {
+    consumer: zenoh::Session,
+    producer: zenoh::Session,
+    rx: flume::Receiver<touchdown::bus::zenoh::Delivery>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+async fn linked(site: &str, topic: &Topic, producer_id: &str, queue: usize) -> Linked {
     let port = free_port();
     let consumer = open(&peer(Some(port), &[])).await.unwrap();
-    let (tx, rx) = flume::bounded(64);
-    let _sub = subscribe(&consumer, site, &Topic::Position, "sink", 0, tx)
+    let (tx, rx) = flume::bounded(queue);
+    let _sub = subscribe(&consumer, site, topic, "sink", 0, tx)
         .await
         .unwrap();
     let _token = consumer
@@ -45,14 +51,35 @@ async fn a_consumer_answers_probes_and_queues_only_data() {
         .declare_token(health_key(site, "sink"))
         .await
         .unwrap();
-
     let producer = open(&peer(None, &[port])).await.unwrap();
     let sink = ids(&["sink"]);
     let wait = Duration::from_secs(30);
     await_alive(&producer, site, &sink, wait).await.unwrap();
-    await_routes(&producer, site, &Topic::Position, "replay", &sink, wait)
+    await_routes(&producer, site, topic, producer_id, &sink, wait)
         .await
         .unwrap();
+    Linked {
+        consumer,
+        producer,
+        rx,
+        _sub,
+        _token,
+    }
+}
+
+/// The consumer answers the probe from its subscriber, and the probes never reach its queue:
+/// the first thing it gets is the data published after the check, then the end of stream.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_consumer_answers_probes_and_queues_only_data() {
+    let site = "routes1";
+    // The subscriber and token are bound (not `..`): dropping them would undeclare them.
+    let Linked {
+        consumer,
+        producer,
+        rx,
+        _sub,
+        _token,
+    } = linked(site, &Topic::Position, "replay", 64).await;
 
     let p = producer.clone();
     tokio::task::spawn_blocking(move || {
@@ -146,26 +173,15 @@ async fn an_alive_consumer_the_data_cannot_reach_is_named() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn consumers_confirm_the_end_of_stream_before_the_producer_closes() {
     let site = "routes3";
-    let port = free_port();
-    let consumer = open(&peer(Some(port), &[])).await.unwrap();
     // Room for all of it: a full queue would hold the end of stream back (back-pressure).
-    let (tx, rx) = flume::bounded(256);
-    let _sub = subscribe(&consumer, site, &Topic::Score, "sink", 0, tx)
-        .await
-        .unwrap();
-    let _token = consumer
-        .liveliness()
-        .declare_token(health_key(site, "sink"))
-        .await
-        .unwrap();
-
-    let producer = open(&peer(None, &[port])).await.unwrap();
-    let sink = ids(&["sink"]);
-    let wait = Duration::from_secs(30);
-    await_alive(&producer, site, &sink, wait).await.unwrap();
-    await_routes(&producer, site, &Topic::Score, "score", &sink, wait)
-        .await
-        .unwrap();
+    // The subscriber and token are bound (not `..`): dropping them would undeclare them.
+    let Linked {
+        consumer,
+        producer,
+        rx,
+        _sub,
+        _token,
+    } = linked(site, &Topic::Score, "score", 256).await;
     let drain = Drain::declare(&producer, site, "score", ids(&["sink", "gone"]))
         .await
         .unwrap();

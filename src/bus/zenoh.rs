@@ -5,9 +5,10 @@ use std::time::Duration;
 
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
+use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
-use zenoh::sample::SampleKind;
+use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Config, Session};
 
 use super::{BusConfig, BusError, Mode, Topic, topic};
@@ -196,7 +197,7 @@ impl Output {
 pub struct Drain {
     producer: String,
     consumers: BTreeSet<String>,
-    receipts: Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    receipts: Subscriber<FifoChannelHandler<Sample>>,
 }
 
 impl Drain {
@@ -207,15 +208,7 @@ impl Drain {
         consumers: BTreeSet<String>,
     ) -> Result<Self, BusError> {
         let key = topic::done_all(site, producer);
-        let receipts =
-            session
-                .declare_subscriber(key.clone())
-                .await
-                .map_err(|e| BusError::Declare {
-                    what: "end of stream receipt subscriber",
-                    key,
-                    why: e.to_string(),
-                })?;
+        let receipts = declare_handshake(session, key, "end of stream receipt subscriber").await?;
         Ok(Self {
             producer: producer.to_string(),
             consumers,
@@ -234,7 +227,7 @@ impl Drain {
             else {
                 break;
             };
-            if let Some(id) = sample.key_expr().as_str().rsplit('/').next() {
+            if let Some(id) = component_of(&sample) {
                 missing.remove(id);
             }
         }
@@ -243,6 +236,27 @@ impl Drain {
         }
         missing.into_iter().collect()
     }
+}
+
+/// A subscriber on `key` into a channel, for the start-up and end handshakes.
+async fn declare_handshake(
+    session: &Session,
+    key: String,
+    what: &'static str,
+) -> Result<Subscriber<FifoChannelHandler<Sample>>, BusError> {
+    session
+        .declare_subscriber(key.clone())
+        .await
+        .map_err(|e| BusError::Declare {
+            what,
+            key,
+            why: e.to_string(),
+        })
+}
+
+/// The component a handshake sample is from: the last chunk of its key.
+fn component_of(sample: &Sample) -> Option<&str> {
+    sample.key_expr().as_str().rsplit('/').next()
 }
 
 /// How often a producer repeats its probe while consumers have not answered.
@@ -264,14 +278,7 @@ pub async fn await_routes(
         return Ok(());
     }
     let key = topic::ready_all(site, producer);
-    let answers = session
-        .declare_subscriber(key.clone())
-        .await
-        .map_err(|e| BusError::Declare {
-            what: "probe answer subscriber",
-            key,
-            why: e.to_string(),
-        })?;
+    let answers = declare_handshake(session, key, "probe answer subscriber").await?;
     let root = topic.root(site);
     let probe = Probe {
         probe_from: producer.to_string(),
@@ -303,7 +310,7 @@ pub async fn await_routes(
             let Ok(Ok(sample)) = tokio::time::timeout_at(next, answers.recv_async()).await else {
                 break;
             };
-            if let Some(id) = sample.key_expr().as_str().rsplit('/').next() {
+            if let Some(id) = component_of(&sample) {
                 missing.remove(id);
             }
         }
@@ -340,7 +347,7 @@ pub async fn await_alive(
     while !missing.is_empty() {
         match tokio::time::timeout_at(deadline, sub.recv_async()).await {
             Ok(Ok(sample)) if sample.kind() == SampleKind::Put => {
-                if let Some(id) = sample.key_expr().as_str().rsplit('/').next() {
+                if let Some(id) = component_of(&sample) {
                     missing.remove(id);
                 }
             }
