@@ -2,27 +2,37 @@
 //!
 //! Sources publish positions; the window stage resamples each vehicle's track; predictor stages
 //! answer every window; sinks keep it all in Parquet; `report` measures the errors. Components
-//! talk over zenoh key expressions (see [`bus::topic`]), and a pipeline file (see [`pipeline`])
-//! says which run and how they connect.
+//! talk over a bus ([`bus`]: zenoh key expressions, see [`bus::topic`]), and a pipeline file
+//! (see [`pipeline`]) says which run and how they connect.
+//!
+//! Layers, from the bottom up; a module uses only its own layer and those below (the test
+//! `layers` checks every path):
+//!
+//! | layer | modules | what it holds |
+//! |---|---|---|
+//! | core | [`core`] | messages, trajectories and their statistics, sampling designs, the resampler |
+//! | formats | [`formats`] | flight logs, window files, Arrow tables of bus messages |
+//! | models | [`predict`] | every model's math (cv, GMR, GAN through ONNX, the simulated process), the simulator, the window stage's core |
+//! | bus | [`bus`] | the bus contract and its backends (zenoh, in-memory) |
+//! | component | [`component`] | the component contract: build context, a component's view of the bus |
+//! | components | [`sources`], [`stages`], [`sinks`] | one file per component type, its config beside it |
+//! | pipeline | [`pipeline`] | pipeline files: parse, check, build |
+//! | runtime | [`runtime`] | running components on a bus |
+//! | offline tools | [`offline`] | eval, labelled sets, fits, report, bench |
+//!
+//! The binary (`main.rs`, `cli/`) sits on top: one file per verb.
 
-pub mod bench;
 pub mod bus;
 pub mod component;
-pub mod data;
-pub mod dataset;
-pub mod eval;
-pub mod gan;
-pub mod gmr;
-pub mod msg;
-pub mod onnx;
+pub mod core;
+pub mod formats;
+pub mod offline;
 pub mod pipeline;
-pub mod process;
-pub mod report;
-pub mod resample;
+pub mod predict;
 pub mod runtime;
-pub mod sampling;
 pub mod sinks;
 pub mod sources;
 pub mod stages;
-pub mod stats;
-pub mod tables;
+
+#[cfg(test)]
+mod layers;

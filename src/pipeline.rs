@@ -36,8 +36,8 @@ use thiserror::Error;
 use toml::Spanned;
 
 use crate::bus::{BusConfig, Topic};
-use crate::component::{BuildError, Component};
-use crate::msg::validate_id;
+use crate::component::{BuildCx, BuildError, Component, UpstreamDt};
+use crate::core::msg::validate_id;
 use crate::sinks::SinkConfig;
 use crate::sources::SourceConfig;
 use crate::stages::StageConfig;
@@ -126,43 +126,6 @@ fn list(problems: &[Problem]) -> String {
         problems.len(),
         lines.join("\n")
     )
-}
-
-/// Context given to `problems()` of each config: where relative paths start.
-pub struct CheckCx<'a> {
-    pub base_dir: &'a Path,
-}
-
-impl CheckCx<'_> {
-    pub fn resolve(&self, p: &Path) -> PathBuf {
-        resolve(self.base_dir, p)
-    }
-}
-
-fn resolve(base: &Path, p: &Path) -> PathBuf {
-    if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        base.join(p)
-    }
-}
-
-/// Context given to `build()`.
-pub struct BuildCx<'a> {
-    pub pipeline: &'a Pipeline,
-    pub entry: &'a Entry,
-}
-
-impl BuildCx<'_> {
-    pub fn resolve(&self, p: &Path) -> PathBuf {
-        resolve(&self.pipeline.base_dir, p)
-    }
-    pub fn site(&self) -> &str {
-        &self.pipeline.site
-    }
-    pub fn id(&self) -> &str {
-        &self.entry.id
-    }
 }
 
 /// A checked pipeline.
@@ -275,9 +238,6 @@ impl Pipeline {
             }
         };
 
-        let cx = CheckCx {
-            base_dir: &base_dir,
-        };
         let mut components = Vec::new();
         for (role, tables) in [
             (Role::Source, std::mem::take(&mut raw.sources)),
@@ -286,7 +246,7 @@ impl Pipeline {
         ] {
             for (i, t) in tables.into_iter().enumerate() {
                 let loc = at(t.span());
-                match parse_entry(role, i, t.into_inner(), loc.clone(), &cx) {
+                match parse_entry(role, t.into_inner(), loc.clone()) {
                     Ok((entry, mut msgs)) => {
                         problems.extend(msgs.drain(..).map(|m| Problem {
                             location: loc.clone(),
@@ -301,7 +261,7 @@ impl Pipeline {
                 }
             }
         }
-        problems.extend(check_wiring(&components));
+        problems.extend(check_wiring(path, &components));
         if !problems.is_empty() {
             return Err(PipelineError::Invalid(problems));
         }
@@ -336,17 +296,62 @@ impl Pipeline {
             .collect()
     }
 
-    /// Builds one component.
-    pub fn build(&self, entry: &Entry) -> Result<Box<dyn Component>, BuildError> {
-        let cx = BuildCx {
-            pipeline: self,
-            entry,
+    /// The dt of the window stage(s) producing `entry`'s first input.
+    fn upstream_dt(&self, entry: &Entry) -> UpstreamDt {
+        let Some(input) = entry.inputs.first() else {
+            return UpstreamDt::None;
         };
+        let dts: Vec<f64> = self
+            .components
+            .iter()
+            .filter(|e| e.output.as_ref() == Some(input))
+            .filter_map(|e| match &e.config {
+                ComponentConfig::Stage(c) => c.output_dt(),
+                _ => None,
+            })
+            .collect();
+        match dts.as_slice() {
+            [] => UpstreamDt::None,
+            [dt, rest @ ..] if rest.iter().all(|d| d == dt) => UpstreamDt::Known(*dt),
+            _ => UpstreamDt::Disagree(dts),
+        }
+    }
+
+    /// What `build()` of `entry` is told.
+    pub fn build_cx<'a>(&'a self, entry: &'a Entry) -> BuildCx<'a> {
+        BuildCx {
+            base_dir: &self.base_dir,
+            site: &self.site,
+            id: &entry.id,
+            type_name: &entry.type_name,
+            inputs: &entry.inputs,
+            output: entry.output.as_ref(),
+            upstream_dt: self.upstream_dt(entry),
+        }
+    }
+
+    /// Builds one component. Opens no bus and writes nothing.
+    pub fn build(&self, entry: &Entry) -> Result<Box<dyn Component>, BuildError> {
+        let cx = self.build_cx(entry);
         match &entry.config {
             ComponentConfig::Source(c) => c.build(&cx),
             ComponentConfig::Stage(c) => c.build(&cx),
             ComponentConfig::Sink(c) => c.build(&cx),
         }
+    }
+
+    /// Builds every component (as `touchdown check` does) and lists what refuses to, each at
+    /// its component's place in the file.
+    pub fn build_problems(&self) -> Vec<Problem> {
+        self.components
+            .iter()
+            .filter_map(|e| {
+                self.build(e).err().map(|err| Problem {
+                    location: e.location.clone(),
+                    message: format!("{} {:?}: {err}", e.role.section(), e.id),
+                })
+            })
+            .collect()
     }
 }
 
@@ -411,10 +416,8 @@ fn parse_topic(s: &str, key: &str, errs: &mut Vec<String>) -> Option<Topic> {
 /// typed; `Ok` with messages for problems found after typing.
 fn parse_entry(
     role: Role,
-    index: usize,
     mut t: toml::Table,
     location: Location,
-    cx: &CheckCx,
 ) -> Result<(Entry, Vec<String>), Vec<String>> {
     let mut errs = Vec::new();
     let id = take_str(&mut t, "id", &mut errs);
@@ -478,12 +481,11 @@ fn parse_entry(
             return Err(errs);
         }
     };
-    let _ = index;
     let mut msgs = errs;
     msgs.extend(match &config {
-        ComponentConfig::Source(c) => c.problems(cx),
-        ComponentConfig::Stage(c) => c.problems(cx),
-        ComponentConfig::Sink(c) => c.problems(cx),
+        ComponentConfig::Source(c) => c.problems(),
+        ComponentConfig::Stage(c) => c.problems(),
+        ComponentConfig::Sink(c) => c.problems(),
     });
     if let ComponentConfig::Stage(c) = &config {
         if inputs.len() > 1 && !c.joins() {
@@ -534,7 +536,7 @@ fn emits(e: &Entry, t: &Topic) -> bool {
     }
 }
 
-fn check_wiring(components: &[Entry]) -> Vec<Problem> {
+fn check_wiring(path: &Path, components: &[Entry]) -> Vec<Problem> {
     let mut out = Vec::new();
     let mut seen: HashMap<&str, &Location> = HashMap::new();
     for e in components {
@@ -565,7 +567,7 @@ fn check_wiring(components: &[Entry]) -> Vec<Problem> {
     if components.is_empty() {
         out.push(Problem {
             location: Location {
-                file: PathBuf::new(),
+                file: path.to_path_buf(),
                 line: 1,
                 col: 1,
             },

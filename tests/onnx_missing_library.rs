@@ -5,16 +5,16 @@
 fn a_missing_library_is_a_clear_error_not_a_hang() {
     // SAFETY: the only test in this binary, so no other thread reads the environment.
     unsafe { std::env::set_var("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so") };
-    let e = touchdown::onnx::environment().unwrap_err().to_string();
+    let e = touchdown::predict::onnx::environment().unwrap_err().to_string();
     assert!(
         e.contains("/nonexistent/libonnxruntime.so") && e.contains("ORT_DYLIB_PATH"),
         "{e}"
     );
-    let port = touchdown::onnx::Port {
+    let port = touchdown::predict::onnx::Port {
         name: "obs",
         dims: &[None],
     };
     let e =
-        touchdown::onnx::Model::open(std::path::Path::new("x.onnx"), &[port], &[], 1).unwrap_err();
+        touchdown::predict::onnx::Model::open(std::path::Path::new("x.onnx"), &[port], &[], 1).unwrap_err();
     assert!(e.to_string().contains("not found"), "{e}");
 }

@@ -11,6 +11,7 @@ import onnx
 import pytest
 import torch
 from touchdown_models.data import read_flights, read_windows
+from touchdown_models.datasets import load_dataset, split_by_flight
 from touchdown_models.export import ENC_OUT, FORMAT, load_generator, load_models, session
 from touchdown_models.gan import (
     MODES,
@@ -20,18 +21,9 @@ from touchdown_models.gan import (
     Mode,
     Normalization,
 )
-from touchdown_models.train import (
-    Trainer,
-    TrainOptions,
-    coverage90,
-    dihedral,
-    energy_score,
-    load_dataset,
-    main,
-    parse_args,
-    split_by_flight,
-    step_weights,
-)
+from touchdown_models.losses import EnergyWeights, dihedral, energy_score, step_weights
+from touchdown_models.train import main, parse_args
+from touchdown_models.trainer import Trainer, TrainOptions, coverage90
 
 torch.set_num_threads(1)  # the shared machine stalls with two
 
@@ -224,7 +216,8 @@ def test_energy_score_is_lowest_for_the_true_spread() -> None:
 
 def test_step_weights_fall_with_the_horizon_and_average_one() -> None:
     assert step_weights("uniform") is None
-    for kind, ratio in (("inverse", 10.0), ("inverse-square", 100.0)):
+    cases: tuple[tuple[EnergyWeights, float], ...] = (("inverse", 10.0), ("inverse-square", 100.0))
+    for kind, ratio in cases:
         w = step_weights(kind)
         assert w is not None and w.shape == (10,)
         assert float(w.mean()) == pytest.approx(1.0)

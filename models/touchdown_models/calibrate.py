@@ -21,23 +21,27 @@ import dataclasses
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from .export import export, load_models
-from .gan import HORIZON, Generator
-from .train import coverage90, load_dataset
+from touchdown_models import checkpoint
+from touchdown_models.checkpoint import Checkpoint
+from touchdown_models.data import HORIZON
+from touchdown_models.datasets import load_dataset
+from touchdown_models.export import export, load_models
+from touchdown_models.gan import Generator
+from touchdown_models.trainer import coverage90
 
 
-def held_out_windows(ck: dict[str, Any]) -> Tensor:
+def held_out_windows(ck: Checkpoint) -> Tensor:
     """The checkpoint's validation windows [N, 20, 3], rebuilt from its recorded data and split."""
     m = ck["meta"]
+    index = m.get("index")
     ds = load_dataset(
         [Path(p) for p in m["dataset"]],
-        Path(m["index"]) if m.get("index") else None,
+        Path(index) if index else None,
         m.get("dt"),
         m.get("max_gap") or 0.5,
         m.get("exclude_flights") or (),
@@ -122,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--export-dir", type=Path, help="export the calibrated model here")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)  # the shared machine stalls with two
-    ck: dict[str, Any] = torch.load(a.checkpoint, weights_only=True)
+    ck = checkpoint.load(a.checkpoint)
     g, _ = load_models(ck)
     val = held_out_windows(ck)
     t0 = time.monotonic()
@@ -136,23 +140,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"gains:           {fmt(gains)}")
     print(f"coverage after:  {fmt(after)}")
     ck["config"] = with_gains(g, gains).cfg.to_json()
-    ck["meta"] = {
-        **ck["meta"],
-        "calibration": {
-            "gains": gains,
-            "coverage_before": before,
-            "coverage_after": after,
-            "samples": a.samples,
-            "target": a.target,
-            "tolerance": a.tolerance,
-            "windows": len(val),
-            # What the model card's reproduce lines need.
-            "checkpoint": str(a.checkpoint),
-            "seed": a.seed,
-        },
+    meta = ck["meta"].copy()
+    meta["calibration"] = {
+        "gains": gains,
+        "coverage_before": before,
+        "coverage_after": after,
+        "samples": a.samples,
+        "target": a.target,
+        "tolerance": a.tolerance,
+        "windows": len(val),
+        # What the model card's reproduce lines need.
+        "checkpoint": str(a.checkpoint),
+        "seed": a.seed,
     }
+    ck["meta"] = meta
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(ck, a.out)
+    checkpoint.save(a.out, ck)
     print(f"wrote {a.out}")
     if a.export_dir:
         for p in export(a.out, a.export_dir):

@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+# Points a window observes, and points a model predicts after it (`touchdown::msg::HORIZON`): a
+# trajectory is 2 * HORIZON points. The one definition in the package; everything imports it.
 HORIZON = 10
 Point = tuple[float, float, float]
 

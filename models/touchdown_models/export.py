@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,8 +29,10 @@ import onnxruntime as ort
 import torch
 from torch import Tensor, nn
 
+from touchdown_models.checkpoint import Checkpoint
+from touchdown_models.checkpoint import load as load_checkpoint
+from touchdown_models.data import HORIZON
 from touchdown_models.gan import (
-    HORIZON,
     Decoder,
     Discriminator,
     Encoder,
@@ -53,10 +55,15 @@ def _dt_text(dt: float | None) -> str:
     return "none" if dt is None else f"{dt:g}"
 
 
-def metadata(ck: dict[str, Any], role: str) -> dict[str, str]:
+def _last_epoch(ck: Checkpoint) -> Mapping[str, Any]:
+    # Checkpoints from older code may lack some of today's statistics: read them with .get.
+    return ck["history"][-1] if ck["history"] else {}
+
+
+def metadata(ck: Checkpoint, role: str) -> dict[str, str]:
     meta = ck["meta"]
     cfg = ck["config"]
-    last = ck["history"][-1] if ck["history"] else {}
+    last = _last_epoch(ck)
     return {
         "touchdown.format": FORMAT,
         "touchdown.role": role,
@@ -135,7 +142,7 @@ def session(path: Path) -> ort.InferenceSession:
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
-def load_models(ck: dict[str, Any]) -> tuple[Generator, Discriminator]:
+def load_models(ck: Checkpoint) -> tuple[Generator, Discriminator]:
     cfg = GanConfig.from_json(ck["config"])
     norm = Normalization.from_json(ck["normalization"])
     g, d = Generator(cfg, norm), Discriminator(cfg, norm)
@@ -159,7 +166,7 @@ def _floats(t: Tensor) -> Any:
 
 
 def _card(
-    ck: dict[str, Any],
+    ck: Checkpoint,
     g: Generator,
     d: Discriminator,
     sizes: dict[str, int],
@@ -168,7 +175,7 @@ def _card(
     out_dir: Path,
 ) -> str:
     meta, cfg, opts = ck["meta"], ck["config"], ck["options"]
-    last = ck["history"][-1] if ck["history"] else {}
+    last = _last_epoch(ck)
     rows = []
     for k in range(HORIZON):
 
@@ -274,14 +281,17 @@ def export(checkpoint: Path, out_dir: Path, dt: float | None = None) -> list[Pat
     no time, so the step is metadata only and the training is the same. A flight model's dt is
     its resampling step, fixed by its training, so it is refused there."""
     torch.set_num_threads(1)
-    ck: dict[str, Any] = torch.load(checkpoint, weights_only=True)
+    ck = load_checkpoint(checkpoint)
     if dt is not None:
         if ck["meta"]["kind"] != "windows" or not dt > 0:
             raise ValueError(
                 f"--dt {dt}: only a positive step, for a model trained on window files"
                 f" (this one: {ck['meta']['kind']})"
             )
-        ck["meta"] = {**ck["meta"], "dt": dt, "dt_declared_after_training": True}
+        meta = ck["meta"].copy()
+        meta["dt"] = dt
+        meta["dt_declared_after_training"] = True
+        ck["meta"] = meta
     g, d = load_models(ck)
     cfg = g.cfg
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -32,7 +32,8 @@ import numpy.typing as npt
 import torch
 from torch import Tensor, nn
 
-HORIZON = 10
+from touchdown_models.data import HORIZON
+
 Mode = Literal["pad", "paper"]
 MODES: tuple[Mode, ...] = ("pad", "paper")
 # Where the generator's noise enters: "context" (the paper's: once, into the decoder's initial

@@ -1,23 +1,43 @@
-//! The bus: how stages reach each other.
+//! The bus: how components reach each other, as a contract with several backends.
 //!
-//! Every component talks to the others through one zenoh session per process. Inside one
-//! process (`touchdown run`) zenoh delivers to local subscribers directly; between processes
-//! (`touchdown stage`) it uses TCP. Publications are reliable with blocking congestion control
-//! and every subscription feeds one bounded queue per component, so a slow consumer slows its
-//! producers down instead of losing messages (back-pressure, nothing dropped).
+//! A backend carries typed messages ([`crate::core::msg::Outgoing`] out, [`Payload`] in) on
+//! [`Topic`]s of one site. What it must guarantee is the same for every backend, and
+//! [`conformance`] tests it on each:
+//! - **order per producer**: one producer's messages reach each consumer in the order sent;
+//! - **back-pressure without loss**: a consumer's queue is bounded; a full queue makes the
+//!   producer wait, it never drops or overwrites;
+//! - **start-up handshake**: [`Bus::announce`] makes a component alive, [`Bus::await_alive`]
+//!   waits for components to be, and [`Bus::await_routes`] probes a topic until every consumer
+//!   has answered from its subscription (alive is not yet reachable), so nothing published after
+//!   it is lost at start-up;
+//! - **end of stream after all data**: [`Publish::end`] arrives after everything the producer
+//!   sent before it, as [`Delivery::End`];
+//! - **receipts**: a consumer confirms each end of stream once it is queued, and
+//!   [`Bus::receipts`] lets the producer's process wait for them before it closes the bus;
+//! - a consumer that never appears is **named** in the error ([`BusError::StartupTimeout`],
+//!   [`BusError::NoRoute`]).
 //!
-//! End of input: a producer that finishes publishes [`crate::msg::EndOfStream`] on its output
-//! topic's root key; a consumer ends when every producer of each of its inputs has done so.
+//! The encoding belongs to the backend: [`zenoh`] sends the JSON of `schemas/wire/` with the
+//! schema id in the sample's encoding (the documented wire format); [`memory`] hands the typed
+//! values over as they are (one process; for tests).
+//!
 //! Bus loss: zenoh reconnects configured `connect` endpoints by itself; a consumer whose
 //! producers vanish simply waits, and `SIGTERM` ends it cleanly.
 
+pub mod conformance;
+pub mod memory;
 pub mod topic;
 pub mod zenoh;
+
+use std::collections::BTreeSet;
+use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use topic::Topic;
+
+use crate::core::msg::{AnyMessage, Data, Message, MsgError, Outgoing};
 
 /// `[bus]` section of a pipeline file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -125,4 +145,116 @@ pub enum BusError {
         topic: String,
         missing: Vec<String>,
     },
+}
+
+/// A message as a backend delivered it: still encoded (zenoh's JSON), or the value itself.
+#[derive(Debug, Clone)]
+pub enum Payload {
+    /// The wire JSON of `schemas/wire/`.
+    Json(Vec<u8>),
+    /// A value handed over in memory.
+    Value(AnyMessage),
+}
+
+impl Payload {
+    /// The message, if it is one of type `M`.
+    pub fn decode<M: Data>(self) -> Result<M, MsgError> {
+        match self {
+            Payload::Json(bytes) => M::decode(&bytes),
+            Payload::Value(v) => M::from_any(v).map_err(|other| MsgError::Malformed {
+                schema: M::SCHEMA,
+                why: format!("a {} message", other.schema()),
+            }),
+        }
+    }
+}
+
+/// What a subscription puts into its component's queue.
+#[derive(Debug, Clone)]
+pub enum Delivery {
+    /// A message about `vehicle`, on input `input` (pipeline order).
+    Data {
+        input: usize,
+        vehicle: String,
+        payload: Payload,
+    },
+    /// `producer` has ended on input `input`: everything it sent is queued before this.
+    End { input: usize, producer: String },
+}
+
+/// Something a backend keeps declared until it is dropped (a subscription, a liveliness token).
+pub type Declared = Box<dyn Send>;
+
+/// One process's (or one session's) bus on one site.
+pub trait Bus: Send + Sync {
+    /// The backend's name, for logs and test reports.
+    fn name(&self) -> &'static str;
+
+    /// Subscribes `topic` for component `consumer`: every message goes into `queue` tagged with
+    /// `input`, waiting while the queue is full (the back-pressure). Probes of the topic's
+    /// producers are answered here and never reach the queue; an end of stream is queued and
+    /// then confirmed to its producer.
+    fn subscribe(
+        &self,
+        topic: &Topic,
+        consumer: &str,
+        input: usize,
+        queue: flume::Sender<Delivery>,
+    ) -> Result<Declared, BusError>;
+
+    /// A publisher of `topic`.
+    fn publisher(&self, topic: &Topic) -> Result<Box<dyn Publish>, BusError>;
+
+    /// Declares `component` alive while the returned value lives.
+    fn announce(&self, component: &str) -> Result<Declared, BusError>;
+
+    /// Waits until every component in `ids` is alive, or fails naming those that are not.
+    fn await_alive(&self, ids: &BTreeSet<String>, timeout: Duration) -> Result<(), BusError>;
+
+    /// Probes `topic` as `producer` until every one of `consumers` has answered from its
+    /// subscription, or fails naming those that have not.
+    fn await_routes(
+        &self,
+        topic: &Topic,
+        producer: &str,
+        consumers: &BTreeSet<String>,
+        timeout: Duration,
+    ) -> Result<(), BusError>;
+
+    /// Starts collecting `consumers`' receipts of `producer`'s end of stream. Declared before
+    /// the producer starts, so none is missed.
+    fn receipts(
+        &self,
+        producer: &str,
+        consumers: BTreeSet<String>,
+    ) -> Result<Box<dyn Receipts>, BusError>;
+
+    /// Closes the bus; what is still in flight may be dropped (wait for receipts first).
+    fn close(&self);
+}
+
+/// A component's output on one topic, one key per vehicle.
+pub trait Publish: Send {
+    fn topic(&self) -> &Topic;
+    /// Sends `msg` about `vehicle`, waiting under back-pressure.
+    fn put(&mut self, vehicle: &str, msg: Outgoing<'_>) -> Result<(), BusError>;
+    /// Ends `producer`'s stream on this topic.
+    fn end(&mut self, producer: &str) -> Result<(), BusError>;
+}
+
+/// Receipts of one producer's end of stream.
+pub trait Receipts: Send {
+    /// Waits until every consumer has confirmed, or `timeout`; returns those that did not.
+    fn wait(self: Box<Self>, timeout: Duration) -> Vec<String>;
+}
+
+/// The schema id of a topic's messages.
+pub fn schema_of(topic: &Topic) -> &'static str {
+    use crate::core::msg::{Position, Prediction, Score, Window};
+    match topic {
+        Topic::Position => Position::SCHEMA,
+        Topic::Window => Window::SCHEMA,
+        Topic::Prediction { .. } => Prediction::SCHEMA,
+        Topic::Score => Score::SCHEMA,
+    }
 }

@@ -17,7 +17,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::msg::{MsgError, validate_id};
+use crate::core::msg::{MsgError, validate_id};
 
 /// Key prefix of everything touchdown publishes.
 pub const PREFIX: &str = "touchdown";

@@ -1,19 +1,19 @@
 //! Runs components: all of a pipeline in one process (`touchdown run`) or one of them
-//! (`touchdown stage ID`), each on its own thread, connected through one zenoh session.
+//! (`touchdown stage ID`), each on its own thread, connected through one bus (zenoh here; any
+//! backend of [`crate::bus::Bus`] through [`run_on`]).
 //!
 //! Start-up: every selected component is built first (a bad file or config fails here, before
-//! anything runs), then subscribes its inputs and declares its liveliness token
-//! `touchdown/<site>/health/<id>`; a component starts producing only once every consumer of its
-//! output (per the pipeline file) is alive and has answered its probe on the output's own key
-//! (`bus::zenoh::await_routes`), so no message is published before it can be heard.
-//! End: before the session closes, each producer waits (up to `startup_timeout`) for its
-//! consumers' receipts of its end of stream (`bus::zenoh::Drain`), because closing drops what is
+//! anything runs), then subscribes its inputs and announces itself alive
+//! (`touchdown/<site>/health/<id>` on zenoh); a component starts producing only once every
+//! consumer of its output (per the pipeline file) is alive and has answered its probe on the
+//! output's own key ([`crate::bus::Bus::await_routes`]), so no message is published before it
+//! can be heard.
+//! End: before the bus closes, each producer waits (up to `startup_timeout`) for its consumers'
+//! receipts of its end of stream ([`crate::bus::Bus::receipts`]), because closing drops what is
 //! still queued on the links.
 //! Shutdown: the first SIGINT/SIGTERM stops the sources (in `stage` mode of a non-source, the
 //! stage itself); the rest drain and end on end-of-stream. A second signal stops every
 //! component, each after handing on what it had already queued.
-
-mod io;
 
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
@@ -21,19 +21,16 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 use tracing::{Instrument, error, info, info_span};
 
-pub use io::{Counters, Incoming, Io, Recv};
-
-use crate::bus::zenoh::{Drain, Output, await_alive, await_routes, open, subscribe};
-use crate::bus::{BusError, Topic, topic::health_key};
-use crate::component::{BuildError, ComponentError};
-use crate::msg::{Position, Prediction, Score, Window};
-use crate::pipeline::{Pipeline, Role};
+use crate::bus::zenoh::ZenohBus;
+use crate::bus::{Bus, BusError};
+use crate::component::{BuildError, Component, ComponentError, Counters, Io};
+use crate::pipeline::{Entry, Pipeline, Role};
 
 #[derive(Debug, Error)]
 pub enum RunError {
     #[error("no component {0:?} in the pipeline")]
     UnknownComponent(String),
-    #[error("component {id:?} ({type_name}) cannot start: {source}")]
+    #[error("component {id:?} ({type_name}) cannot start")]
     Build {
         id: String,
         type_name: String,
@@ -57,14 +54,28 @@ pub struct ComponentReport {
     pub error: Option<String>,
 }
 
-/// Runs `only` (one component id) or every component of `p` until they end.
+/// Runs `only` (one component id) or every component of `p` until they end, on zenoh.
 pub fn run(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, RunError> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .map_err(|e| RunError::Runtime(e.to_string()))?;
-    rt.block_on(run_async(p, only))
+    let selected: Vec<&Entry> = match only {
+        Some(id) => vec![
+            p.entry(id)
+                .ok_or_else(|| RunError::UnknownComponent(id.to_string()))?,
+        ],
+        None => p.components.iter().collect(),
+    };
+    // Build everything before touching the bus: start-up problems fail here.
+    let mut built = Vec::new();
+    for e in selected {
+        let c = p.build(e).map_err(|source| RunError::Build {
+            id: e.id.clone(),
+            type_name: e.type_name.clone(),
+            source,
+        })?;
+        built.push((e, c));
+    }
+    let bus = ZenohBus::open(&p.bus, &p.site)?;
+    info!(site = %p.site, listen = ?p.bus.listen, connect = ?p.bus.connect, "bus open");
+    run_on(&bus, p, built)
 }
 
 struct Running {
@@ -75,59 +86,29 @@ struct Running {
     handle: tokio::task::JoinHandle<(Counters, Option<String>, f64)>,
 }
 
-async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, RunError> {
-    let selected: Vec<_> = match only {
-        Some(id) => vec![
-            p.entry(id)
-                .ok_or_else(|| RunError::UnknownComponent(id.to_string()))?,
-        ],
-        None => p.components.iter().collect(),
-    };
-    // Build everything before touching the bus: start-up problems fail here.
-    let mut built = Vec::new();
-    for e in &selected {
-        let c = p.build(e).map_err(|source| RunError::Build {
-            id: e.id.clone(),
-            type_name: e.type_name.clone(),
-            source,
-        })?;
-        built.push((*e, c));
-    }
-    let session = open(&p.bus).await?;
-    info!(site = %p.site, listen = ?p.bus.listen, connect = ?p.bus.connect, "bus open");
-
+/// Runs built components of `p` on `bus` until they end, then closes the bus.
+pub fn run_on(
+    bus: &dyn Bus,
+    p: &Pipeline,
+    built: Vec<(&Entry, Box<dyn Component>)>,
+) -> Result<Vec<ComponentReport>, RunError> {
     let mut prepared = Vec::new();
-    let mut tokens = Vec::new();
+    let mut declared = Vec::new();
     let mut drains = Vec::new();
     for (e, c) in built {
         let (tx, rx) = flume::bounded(p.bus.queue);
         let mut subs = Vec::new();
         let mut inputs = Vec::new();
         for (i, t) in e.inputs.iter().enumerate() {
-            subs.push(subscribe(&session, &p.site, t, &e.id, i, tx.clone()).await?);
+            subs.push(bus.subscribe(t, &e.id, i, tx.clone())?);
             inputs.push((t.clone(), p.producers(t)));
         }
         drop(tx);
-        let output = e.output.clone().map(|t| match &t {
-            Topic::Position => Output::new::<Position>(session.clone(), &p.site, t),
-            Topic::Window => Output::new::<Window>(session.clone(), &p.site, t),
-            Topic::Prediction { .. } => Output::new::<Prediction>(session.clone(), &p.site, t),
-            Topic::Score => Output::new::<Score>(session.clone(), &p.site, t),
-        });
+        let output = e.output.as_ref().map(|t| bus.publisher(t)).transpose()?;
         if let Some(t) = &e.output {
-            drains.push(Drain::declare(&session, &p.site, &e.id, p.consumers(t)).await?);
+            drains.push(bus.receipts(&e.id, p.consumers(t))?);
         }
-        let key = health_key(&p.site, &e.id);
-        let token = session
-            .liveliness()
-            .declare_token(key.clone())
-            .await
-            .map_err(|err| BusError::Declare {
-                what: "liveliness token",
-                key,
-                why: err.to_string(),
-            })?;
-        tokens.push(token);
+        declared.push(bus.announce(&e.id)?);
         let (stop_tx, stop_rx) = flume::bounded::<()>(1);
         let io = Io::new(&e.id, &p.site, rx, stop_rx, inputs, output);
         prepared.push((e, c, io, subs, stop_tx));
@@ -140,90 +121,87 @@ async fn run_async(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentRepo
         .flat_map(|t| p.consumers(t))
         .collect();
     info!(waiting_for = ?consumers, "waiting for consumers");
-    await_alive(
-        &session,
-        &p.site,
-        &consumers,
-        Duration::from_secs_f64(p.bus.startup_timeout),
-    )
-    .await?;
+    let timeout = Duration::from_secs_f64(p.bus.startup_timeout);
+    bus.await_alive(&consumers, timeout)?;
     // Alive is not yet reachable: each output's data must be heard by each of its consumers.
     // One deadline for all outputs, so a process waits startup_timeout at most, not per output.
-    let deadline = Instant::now() + Duration::from_secs_f64(p.bus.startup_timeout);
+    let deadline = Instant::now() + timeout;
     for (e, ..) in &prepared {
         if let Some(t) = &e.output {
             let left = deadline.saturating_duration_since(Instant::now());
-            await_routes(&session, &p.site, t, &e.id, &p.consumers(t), left).await?;
+            bus.await_routes(t, &e.id, &p.consumers(t), left)?;
         }
     }
     info!("routes to consumers checked");
 
-    let mut running = Vec::new();
-    for (e, c, mut io, subs, stop_tx) in prepared {
-        let span = info_span!("component", id = %e.id, r#type = %e.type_name);
-        let handle = tokio::task::spawn_blocking(move || {
-            let _enter = span.enter();
-            let started = Instant::now();
-            info!("started");
-            let mut err = c.run(&mut io).err().map(|e: ComponentError| e.to_string());
-            if let Err(e) = io.finish() {
-                err.get_or_insert(e.to_string());
-            }
-            drop(subs);
-            let secs = started.elapsed().as_secs_f64();
-            match &err {
-                Some(e) => error!(error = %e, "stopped with an error"),
-                None => info!(counters = ?io.counters(), seconds = secs, "ended"),
-            }
-            (io.counters().clone(), err, secs)
-        });
-        running.push(Running {
-            id: e.id.clone(),
-            type_name: e.type_name.clone(),
-            role: e.role,
-            stop: Some(stop_tx),
-            handle,
-        });
-    }
-
-    let signals = supervise(&mut running)
-        .instrument(info_span!("runtime"))
-        .await;
-
-    let mut reports = Vec::new();
-    let mut failed = Vec::new();
-    for r in running {
-        let (counters, error, seconds) = match r.handle.await {
-            Ok(v) => v,
-            Err(e) => (Counters::default(), Some(format!("panicked: {e}")), 0.0),
-        };
-        if let Some(e) = &error {
-            failed.push(format!("{}: {e}", r.id));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| RunError::Runtime(e.to_string()))?;
+    let (reports, failed, signals) = rt.block_on(async {
+        let mut running = Vec::new();
+        for (e, c, mut io, subs, stop_tx) in prepared {
+            let span = info_span!("component", id = %e.id, r#type = %e.type_name);
+            let handle = tokio::task::spawn_blocking(move || {
+                let _enter = span.enter();
+                let started = Instant::now();
+                info!("started");
+                let mut err = c.run(&mut io).err().map(|e: ComponentError| e.to_string());
+                if let Err(e) = io.finish() {
+                    err.get_or_insert(e.to_string());
+                }
+                drop(subs);
+                let secs = started.elapsed().as_secs_f64();
+                match &err {
+                    Some(e) => error!(error = %e, "stopped with an error"),
+                    None => info!(counters = ?io.counters(), seconds = secs, "ended"),
+                }
+                (io.counters().clone(), err, secs)
+            });
+            running.push(Running {
+                id: e.id.clone(),
+                type_name: e.type_name.clone(),
+                role: e.role,
+                stop: Some(stop_tx),
+                handle,
+            });
         }
-        reports.push(ComponentReport {
-            id: r.id,
-            type_name: r.type_name,
-            counters,
-            seconds,
-            error,
-        });
-    }
-    // Closing the session drops what is still queued on its links: first let every consumer
+        let signals = supervise(&mut running)
+            .instrument(info_span!("runtime"))
+            .await;
+        let mut reports = Vec::new();
+        let mut failed = Vec::new();
+        for r in running {
+            let (counters, error, seconds) = match r.handle.await {
+                Ok(v) => v,
+                Err(e) => (Counters::default(), Some(format!("panicked: {e}")), 0.0),
+            };
+            if let Some(e) = &error {
+                failed.push(format!("{}: {e}", r.id));
+            }
+            reports.push(ComponentReport {
+                id: r.id,
+                type_name: r.type_name,
+                counters,
+                seconds,
+                error,
+            });
+        }
+        (reports, failed, signals)
+    });
+    // Closing the bus drops what is still queued on its links: first let every consumer
     // confirm it has each producer's end of stream (and so all before it). Not after a second
     // signal, which asks to stop now.
-    let drain_for = if signals > 1 {
-        Duration::ZERO
-    } else {
-        Duration::from_secs_f64(p.bus.startup_timeout)
-    };
+    let drain_for = if signals > 1 { Duration::ZERO } else { timeout };
     for d in drains {
-        let missing = d.wait(drain_for).await;
+        let missing = d.wait(drain_for);
         if !missing.is_empty() {
             tracing::warn!(consumers = ?missing, "no receipt of the end of stream from these consumers (stopped or gone?): what was still in flight to them may be lost");
         }
     }
-    drop(tokens);
-    let _ = session.close().await;
+    drop(declared);
+    bus.close();
     if failed.is_empty() {
         Ok(reports)
     } else {

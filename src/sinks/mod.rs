@@ -4,8 +4,7 @@
 
 pub mod parquet;
 
-use crate::component::{BuildError, Component};
-use crate::pipeline::{BuildCx, CheckCx};
+use crate::component::{BuildCx, BuildError, Component};
 
 #[derive(Debug, Clone)]
 pub enum SinkConfig {
@@ -29,7 +28,7 @@ impl SinkConfig {
         }
     }
 
-    pub fn problems(&self, _cx: &CheckCx) -> Vec<String> {
+    pub fn problems(&self) -> Vec<String> {
         match self {
             Self::Parquet(c) => c.problems(),
         }

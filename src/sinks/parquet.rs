@@ -1,7 +1,7 @@
 //! Sink `parquet`: writes every input to Parquet tables under `dir`.
 //!
 //! Layout: `<dir>/<table>/date=YYYY-MM-DD/part-<start>-<sink>-<n>.parquet`, one table per message
-//! kind (`position`, `window`, `prediction`, `score`; see [`crate::tables`]), zstd-compressed, the date
+//! kind (`position`, `window`, `prediction`, `score`; see [`crate::formats::message_tables`]), zstd-compressed, the date
 //! (UTC) taken from each row's wall-clock time. A file is written under a hidden temporary name
 //! (`.part-….parquet.tmp`) and renamed when closed: on rotation (`max_rows` rows or `max_age`
 //! seconds), at end of input, and on SIGTERM (the queue is drained first). So every
@@ -18,11 +18,10 @@ use serde::Deserialize;
 use tracing::{debug, info};
 
 use crate::bus::Topic;
-use crate::component::{BuildError, Component, ComponentError};
-use crate::msg::{Message, Position, Prediction, Score, Window};
-use crate::pipeline::BuildCx;
-use crate::runtime::{Io, Recv};
-use crate::tables::Row;
+use crate::bus::Payload;
+use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
+use crate::core::msg::{Data, Position, Prediction, Score, Window};
+use crate::formats::message_tables::Row;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -79,10 +78,7 @@ impl ParquetConfig {
 
     pub fn build(&self, cx: &BuildCx) -> Result<ParquetSink, BuildError> {
         let dir = cx.resolve(&self.dir);
-        std::fs::create_dir_all(&dir).map_err(|e| BuildError::File {
-            path: dir.clone(),
-            why: format!("cannot create: {e}"),
-        })?;
+        writable(&dir)?;
         let level =
             ZstdLevel::try_new(self.zstd_level).map_err(|e| BuildError::Invalid(e.to_string()))?;
         let props = WriterProperties::builder()
@@ -112,6 +108,31 @@ impl ParquetConfig {
             scores: TableWriter::new(dir.join(Score::TABLE), sink, props, self.clone()),
         })
     }
+}
+
+/// Refuses a directory that cannot be made or written, without making it: the nearest part of
+/// it that exists must be a directory that is not read-only. (The tables' folders are made
+/// when their first file opens.)
+fn writable(dir: &Path) -> Result<(), BuildError> {
+    let bad = |why: String| BuildError::File {
+        path: dir.to_path_buf(),
+        why,
+    };
+    let Some(existing) = dir.ancestors().find(|a| a.exists()) else {
+        return Ok(());
+    };
+    let meta = std::fs::metadata(existing)
+        .map_err(|e| bad(format!("cannot read {}: {e}", existing.display())))?;
+    if !meta.is_dir() {
+        return Err(bad(format!(
+            "cannot create: {} is not a directory",
+            existing.display()
+        )));
+    }
+    if meta.permissions().readonly() {
+        return Err(bad(format!("cannot write: {} is read-only", existing.display())));
+    }
+    Ok(())
 }
 
 /// Errors of writing one table.
@@ -170,7 +191,7 @@ impl<R: Row> TableWriter<R> {
             sink,
             props,
             cfg,
-            started_ns: crate::msg::now_ns(),
+            started_ns: crate::core::msg::now_ns(),
             buf: Vec::new(),
             buf_day: None,
             open: None,
@@ -332,12 +353,12 @@ impl ParquetSink {
     }
 }
 
-fn decode_into<M: Message + Row>(
+fn decode_into<M: Data + Row>(
     io: &mut Io,
     w: &mut TableWriter<M>,
-    payload: &[u8],
+    payload: Payload,
 ) -> Result<(), WriteError> {
-    match M::decode(payload) {
+    match payload.decode::<M>() {
         Ok(m) => w.push(m),
         Err(e) => {
             io.drop_msg("malformed", e);
@@ -352,12 +373,12 @@ impl Component for ParquetSink {
             loop {
                 match io.recv_until(self.deadline()) {
                     Recv::Msg(m) => match io.input_topic(m.input).cloned() {
-                        Some(Topic::Position) => decode_into(io, &mut self.positions, &m.payload)?,
-                        Some(Topic::Window) => decode_into(io, &mut self.windows, &m.payload)?,
+                        Some(Topic::Position) => decode_into(io, &mut self.positions, m.payload)?,
+                        Some(Topic::Window) => decode_into(io, &mut self.windows, m.payload)?,
                         Some(Topic::Prediction { .. }) => {
-                            decode_into(io, &mut self.predictions, &m.payload)?
+                            decode_into(io, &mut self.predictions, m.payload)?
                         }
-                        Some(Topic::Score) => decode_into(io, &mut self.scores, &m.payload)?,
+                        Some(Topic::Score) => decode_into(io, &mut self.scores, m.payload)?,
                         None => {}
                     },
                     Recv::Timeout => self.rotate()?,
@@ -383,7 +404,111 @@ impl Component for ParquetSink {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::report::read_table;
+    use crate::component::UpstreamDt;
+    use crate::component::harness::drive;
+    use crate::core::msg::{AnyMessage, HORIZON};
+    use crate::formats::message_tables::read_table;
+
+    fn cx<'a>(inputs: &'a [Topic]) -> BuildCx<'a> {
+        BuildCx {
+            base_dir: Path::new("."),
+            site: "s",
+            id: "parquet",
+            type_name: "parquet",
+            inputs,
+            output: None,
+            upstream_dt: UpstreamDt::None,
+        }
+    }
+
+    /// Over the in-memory bus (queue of 2): every message of every input is a row of its
+    /// table, read back from the Parquet files; building it made no directory (check writes
+    /// nothing), and a directory under a file is refused at build.
+    #[test]
+    fn sinks_every_message_to_its_table_and_builds_without_writing() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("not/yet");
+        let cfg: ParquetConfig =
+            toml::from_str(&format!("dir = {:?}", out.display().to_string())).unwrap();
+        let inputs = [
+            Topic::Position,
+            Topic::Window,
+            Topic::Prediction { model: "cv".into() },
+            Topic::Score,
+        ];
+        let sink = cfg.build(&cx(&inputs)).expect("build");
+        assert!(!out.exists(), "build created {}", out.display());
+        let positions: Vec<Position> = (0..30).map(|i| pos(i, 1_700_000_000_000_000_000)).collect();
+        let window = Window {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            dt: 0.1,
+            max_gap: 0.5,
+            points: [[1.0, 2.0, 3.0]; HORIZON],
+            t_last_ns: 5,
+            seq: 0,
+            created_ns: 1_700_000_000_000_000_000,
+        };
+        let prediction = Prediction {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            model: "cv".into(),
+            model_version: "cv-1".into(),
+            window_seq: 0,
+            t_last_ns: 5,
+            dt: 0.1,
+            points: [[4.0, 5.0, 6.0]; HORIZON],
+            samples: Some(vec![[[0.5; 3]; HORIZON]; 2]),
+            cov: None,
+            window_created_ns: 1_700_000_000_000_000_000,
+            predicted_ns: 1_700_000_000_000_000_001,
+        };
+        let score = Score {
+            site: "s".into(),
+            vehicle: "v".into(),
+            model: "cv".into(),
+            scorer: "d".into(),
+            window_seq: 0,
+            t_last_ns: 5,
+            score: -1.25,
+            window_created_ns: 1_700_000_000_000_000_000,
+            scored_ns: 1_700_000_000_000_000_002,
+        };
+        let msgs = vec![
+            (
+                inputs[0].clone(),
+                positions.iter().map(|p| ("v".to_string(), AnyMessage::Position(p.clone()))).collect(),
+            ),
+            (inputs[1].clone(), vec![("v".to_string(), AnyMessage::Window(window.clone()))]),
+            (
+                inputs[2].clone(),
+                vec![("v".to_string(), AnyMessage::Prediction(prediction.clone()))],
+            ),
+            (inputs[3].clone(), vec![("v".to_string(), AnyMessage::Score(score.clone()))]),
+        ];
+        let d = drive(Box::new(sink), "s", &msgs, None, 2).unwrap();
+        if let Err(e) = &d.result {
+            panic!("the component failed: {e}");
+        }
+        let mut back: Vec<Position> = read_table(&out).unwrap();
+        back.sort_by_key(|p| p.seq);
+        assert_eq!(back, positions);
+        assert_eq!(read_table::<Window>(&out).unwrap(), vec![window]);
+        assert_eq!(read_table::<Prediction>(&out).unwrap(), vec![prediction]);
+        assert_eq!(read_table::<Score>(&out).unwrap(), vec![score]);
+        assert_eq!(d.counters.received, 33);
+
+        let file = dir.path().join("a-file");
+        std::fs::write(&file, "").unwrap();
+        let under: ParquetConfig =
+            toml::from_str(&format!("dir = {:?}", file.join("x").display().to_string())).unwrap();
+        assert!(matches!(
+            under.build(&cx(&inputs)),
+            Err(BuildError::File { .. })
+        ));
+    }
 
     fn pos(i: u64, recv_ns: i64) -> Position {
         Position {

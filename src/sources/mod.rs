@@ -5,8 +5,7 @@
 pub mod replay;
 pub mod simulate;
 
-use crate::component::{BuildError, Component};
-use crate::pipeline::{BuildCx, CheckCx};
+use crate::component::{BuildCx, BuildError, Component};
 
 #[derive(Debug, Clone)]
 pub enum SourceConfig {
@@ -30,9 +29,9 @@ impl SourceConfig {
         }
     }
 
-    pub fn problems(&self, cx: &CheckCx) -> Vec<String> {
+    pub fn problems(&self) -> Vec<String> {
         match self {
-            Self::Replay(c) => c.problems(cx),
+            Self::Replay(c) => c.problems(),
             Self::Simulate(c) => c.problems(),
         }
     }

@@ -15,12 +15,10 @@ use std::time::{Duration, Instant};
 use serde::Deserialize;
 use tracing::info;
 
-use crate::component::{BuildError, Component, ComponentError};
-use crate::data::{Flights, read_flights};
-use crate::msg::{Position, now_ns};
-use crate::pipeline::{BuildCx, CheckCx};
-use crate::resample::secs_to_ns;
-use crate::runtime::Io;
+use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
+use crate::core::msg::{Position, now_ns};
+use crate::core::resample::secs_to_ns;
+use crate::formats::flight_log::{FlightLog, read_flights};
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -41,17 +39,13 @@ pub struct ReplayConfig {
 fn default_speed() -> f64 {
     1.0
 }
-pub(crate) fn default_frame() -> String {
+pub fn default_frame() -> String {
     "site-enu".to_string()
 }
 
 impl ReplayConfig {
-    pub fn problems(&self, cx: &CheckCx) -> Vec<String> {
+    pub fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
-        let p = cx.resolve(&self.path);
-        if !p.is_file() {
-            out.push(format!("path {} does not exist", p.display()));
-        }
         if !(self.speed >= 0.0 && self.speed.is_finite()) {
             out.push(format!(
                 "speed = {} must be >= 0 (0 = as fast as possible)",
@@ -63,8 +57,7 @@ impl ReplayConfig {
 
     pub fn build(&self, cx: &BuildCx) -> Result<Replay, BuildError> {
         let path = cx.resolve(&self.path);
-        let flights =
-            read_flights(&path, &self.flights).map_err(|e| BuildError::Invalid(e.to_string()))?;
+        let flights = read_flights(&path, &self.flights)?;
         info!(path = %path.display(), flights = flights.flights.len(), rows = flights.rows(), "replay loaded");
         Ok(Replay {
             cfg: self.clone(),
@@ -75,7 +68,7 @@ impl ReplayConfig {
 
 pub struct Replay {
     cfg: ReplayConfig,
-    flights: Flights,
+    flights: FlightLog,
 }
 
 impl Component for Replay {
@@ -134,7 +127,59 @@ impl Component for Replay {
 
 #[cfg(test)]
 mod tests {
-    use crate::data::{Flight, read_flights, write_flights_parquet};
+    use std::path::Path;
+
+    use super::*;
+    use crate::bus::Topic;
+    use crate::component::UpstreamDt;
+    use crate::component::harness::drive;
+    use crate::formats::flight_log::{LoggedFlight, read_flights, write_flights_parquet};
+
+    /// Over the in-memory bus, as fast as it is taken (queue of 1): every row of the log, the
+    /// flights merged by time since their own start, each row's seq its index in its flight,
+    /// and a row that cannot be read counted by reason.
+    #[test]
+    fn plays_every_row_in_due_order_and_counts_unreadable_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("f.csv");
+        std::fs::write(
+            &log,
+            "flight_id,t,x,y,z\nb,10.0,1,1,1\na,0.0,0,0,0\nb,10.2,2,2,2\na,0.1,3,3,3\na,zz,0,0,0\na,0.3,4,4,4\n",
+        )
+        .unwrap();
+        let cfg: ReplayConfig = toml::from_str(&format!(
+            "path = {:?}\nspeed = 0",
+            log.display().to_string()
+        ))
+        .unwrap();
+        let cx = BuildCx {
+            base_dir: Path::new("."),
+            site: "t",
+            id: "replay",
+            type_name: "replay",
+            inputs: &[],
+            output: Some(&Topic::Position),
+            upstream_dt: UpstreamDt::None,
+        };
+        let src = cfg.build(&cx).expect("build");
+        let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 1).unwrap();
+        if let Err(e) = &d.result {
+            panic!("the component failed: {e}");
+        }
+        let got: Vec<(String, u64, f64)> = d
+            .messages::<Position>()
+            .into_iter()
+            .map(|p| (p.vehicle, p.seq, p.x))
+            .collect();
+        // Due at (t - t_first of its flight): a 0, b 0, a 0.1, b 0.2, a 0.3.
+        let want = [("a", 0, 0.0), ("b", 0, 1.0), ("a", 1, 3.0), ("b", 1, 2.0), ("a", 2, 4.0)];
+        assert_eq!(
+            got,
+            want.map(|(v, s, x)| (v.to_string(), s, x)).to_vec()
+        );
+        assert_eq!(d.counters.sent, 5);
+        assert_eq!(d.counters.dropped.values().sum::<u64>(), 1, "{:?}", d.counters.dropped);
+    }
 
     #[test]
     fn csv_and_parquet_logs_read_the_same_and_selection_is_checked() {
@@ -151,11 +196,11 @@ mod tests {
         assert_eq!(
             f.flights,
             vec![
-                Flight {
+                LoggedFlight {
                     id: "b".into(),
                     samples: vec![(0.5, [1.0, 2.0, 3.0]), (0.4, [7.0, 8.0, 9.0])]
                 },
-                Flight {
+                LoggedFlight {
                     id: "a".into(),
                     samples: vec![(0.1, [4.0, 5.0, 6.0])]
                 },

@@ -1,16 +1,12 @@
-//! Stage `cv`: constant-velocity prediction, the honest baseline.
-//!
-//! The velocity is the mean displacement per step over the last `history` steps of the window;
-//! point k (1..10) is `last + k * velocity`. Publishes on `prediction/<model>`, the model name
-//! being the output topic's last chunk. End of input: ends after the last window.
+//! Stage `cv`: constant-velocity prediction ([`crate::predict::cv`]), the honest baseline.
+//! Publishes on `prediction/<model>`, the model name being the output topic's last chunk. End
+//! of input: ends after the last window.
 
-use nalgebra::Vector3;
 use serde::Deserialize;
 
-use crate::component::{BuildError, Component, ComponentError};
-use crate::msg::{HORIZON, Point, Prediction, Window, now_ns};
-use crate::pipeline::BuildCx;
-use crate::runtime::Io;
+use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
+use crate::core::msg::{HORIZON, Prediction, Window, now_ns};
+use crate::predict::cv::predict;
 
 pub const VERSION: &str = "cv-1";
 
@@ -44,20 +40,12 @@ impl CvConfig {
     }
 
     pub fn build(&self, cx: &BuildCx) -> Result<CvStage, BuildError> {
-        let model = crate::stages::predictor::prediction_model(cx)?;
+        let model = crate::stages::prediction::prediction_model(cx)?;
         Ok(CvStage {
             cfg: self.clone(),
             model,
         })
     }
-}
-
-/// Predicts the next [`HORIZON`] points from `obs` (oldest first).
-pub fn predict(obs: &[Point; HORIZON], history: usize) -> [Point; HORIZON] {
-    let last = Vector3::from(obs[HORIZON - 1]);
-    let first = Vector3::from(obs[HORIZON - 1 - history]);
-    let v = (last - first) / history as f64;
-    std::array::from_fn(|k| (last + v * (k + 1) as f64).into())
 }
 
 pub struct CvStage {
@@ -68,7 +56,7 @@ pub struct CvStage {
 impl Component for CvStage {
     fn run(self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
         while let Some(m) = io.recv() {
-            let Some(w) = io.decode::<Window>(&m.payload) else {
+            let Some(w) = io.decode::<Window>(m.payload) else {
                 continue;
             };
             if !w.points.iter().flatten().all(|v| v.is_finite()) {
@@ -98,18 +86,82 @@ impl Component for CvStage {
 
 #[cfg(test)]
 mod tests {
+    use std::path::Path;
+
     use super::*;
+    use crate::bus::Topic;
+    use crate::component::UpstreamDt;
+    use crate::component::harness::drive;
+    use crate::core::msg::AnyMessage;
+
+    fn window(seq: u64, x0: f64) -> Window {
+        Window {
+            site: "t".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            dt: 0.1,
+            max_gap: 0.5,
+            points: std::array::from_fn(|k| [x0 + k as f64, 0.0, 1.0]),
+            t_last_ns: seq as i64 * 100_000_000,
+            seq,
+            created_ns: 7,
+        }
+    }
+
+    /// Over the in-memory bus: every window answered in order, under the output's model name,
+    /// by the baseline's math; a non-finite window counted, not answered.
+    #[test]
+    fn answers_each_window_and_counts_the_ones_it_cannot() {
+        let out = Topic::Prediction { model: "base".into() };
+        let cx = BuildCx {
+            base_dir: Path::new("."),
+            site: "t",
+            id: "cv",
+            type_name: "cv",
+            inputs: &[Topic::Window],
+            output: Some(&out),
+            upstream_dt: UpstreamDt::Known(0.1),
+        };
+        let stage = CvConfig::default().build(&cx).expect("build");
+        let mut bad = window(2, 0.0);
+        bad.points[3][0] = f64::NAN;
+        let msgs = [window(0, 0.0), window(1, 5.0), bad, window(3, 9.0)]
+            .into_iter()
+            .map(|w| ("v".to_string(), AnyMessage::Window(w)))
+            .collect();
+        let d = drive(Box::new(stage), "t", &[(Topic::Window, msgs)], Some(&out), 2).unwrap();
+        if let Err(e) = &d.result {
+            panic!("the component failed: {e}");
+        }
+        let preds = d.messages::<Prediction>();
+        assert_eq!(
+            preds.iter().map(|p| p.window_seq).collect::<Vec<_>>(),
+            [0, 1, 3]
+        );
+        for p in &preds {
+            let w = window(p.window_seq, [0.0, 5.0, 0.0, 9.0][p.window_seq as usize]);
+            assert_eq!(p.points, predict(&w.points, 1));
+            assert_eq!((p.model.as_str(), p.window_created_ns), ("base", 7));
+        }
+        assert_eq!(d.counters.received, 4);
+        assert_eq!(d.counters.sent, 3);
+        assert_eq!(d.counters.dropped.get("non_finite"), Some(&1));
+    }
 
     #[test]
-    fn extrapolates_the_last_velocity() {
-        let obs: [Point; HORIZON] =
-            std::array::from_fn(|i| [i as f64, 0.5 * (i * i) as f64, -(i as f64)]);
-        let p = predict(&obs, 1);
-        // Last displacement is (1, 40.5 - 32 = 8.5, -1).
-        assert_eq!(p[0], [10.0, 49.0, -10.0]);
-        assert_eq!(p[9], [19.0, 40.5 + 85.0, -19.0]);
-        let p3 = predict(&obs, 3);
-        // Mean over the last 3 steps: ((9-6), (40.5-18)/3 = 7.5, -1).
-        assert_eq!(p3[0], [10.0, 48.0, -10.0]);
+    fn an_output_not_named_prediction_is_refused() {
+        let cx = BuildCx {
+            base_dir: Path::new("."),
+            site: "t",
+            id: "cv",
+            type_name: "cv",
+            inputs: &[Topic::Window],
+            output: Some(&Topic::Score),
+            upstream_dt: UpstreamDt::Known(0.1),
+        };
+        assert!(matches!(
+            CvConfig::default().build(&cx),
+            Err(BuildError::OutputNaming { .. })
+        ));
     }
 }

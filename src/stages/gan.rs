@@ -13,12 +13,11 @@ use std::time::{Duration, Instant};
 use serde::Deserialize;
 use tracing::info;
 
-use crate::component::{BuildError, Component, ComponentError};
-use crate::gan::{Generator, window_noise_into};
-use crate::msg::{Prediction, Window, now_ns};
-use crate::pipeline::BuildCx;
-use crate::runtime::{Io, Recv};
-use crate::stages::predictor::{check_dt, prediction_model, refuse, window_dt};
+use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
+use crate::core::msg::{Prediction, Window, now_ns};
+use crate::core::sampling::Design;
+use crate::predict::gan::{Generator, window_noise_into};
+use crate::stages::prediction::{check_dt, prediction_model, refuse, window_dt};
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -32,7 +31,7 @@ pub struct GanConfig {
     pub seed: u64,
     /// How a window's K noise rows depend on each other (`lhs` or `antithetic`).
     #[serde(default)]
-    pub noise: crate::sampling::Design,
+    pub noise: Design,
     /// Most windows in one batch.
     #[serde(default = "default_max_batch")]
     pub max_batch: usize,
@@ -58,14 +57,8 @@ fn default_threads() -> usize {
 }
 
 impl GanConfig {
-    pub fn problems(&self, cx: &crate::pipeline::CheckCx) -> Vec<String> {
+    pub fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
-        let dir = cx.resolve(&self.model);
-        for f in ["encoder.onnx", "decoder.onnx"] {
-            if !dir.join(f).is_file() {
-                out.push(format!("model {} has no {f}", dir.display()));
-            }
-        }
         if self.samples == 0 {
             out.push("samples must be >= 1".into());
         }
@@ -81,8 +74,7 @@ impl GanConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<GanStage, BuildError> {
         let model_name = prediction_model(cx)?;
         let dir = cx.resolve(&self.model);
-        let generator =
-            Generator::open(&dir, self.threads).map_err(|e| BuildError::Invalid(e.to_string()))?;
+        let generator = Generator::open(&dir, self.threads)?;
         check_dt(&dir, generator.dt, window_dt(cx)?)?;
         info!(model = %dir.display(), noise_dim = generator.noise_dim, "gan model loaded");
         Ok(GanStage {
@@ -121,7 +113,7 @@ impl GanStage {
         let out = self
             .generator
             .predict(&obs, &z, k)
-            .map_err(|e| ComponentError::Failed(e.to_string()))?;
+            ?;
         let now = now_ns();
         for (w, s) in batch.drain(..).zip(out) {
             let p = Prediction {
@@ -161,7 +153,7 @@ impl Component for GanStage {
             };
             match io.recv_until(deadline) {
                 Recv::Msg(m) => {
-                    let Some(w) = io.decode::<Window>(&m.payload) else {
+                    let Some(w) = io.decode::<Window>(m.payload) else {
                         continue;
                     };
                     if let Some((reason, detail)) = refuse(&w, dt, &frame) {
@@ -182,6 +174,102 @@ impl Component for GanStage {
                     return Ok(());
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+    use crate::bus::Topic;
+    use crate::component::UpstreamDt;
+    use crate::component::harness::drive;
+    use crate::core::msg::AnyMessage;
+
+    fn window(vehicle: &str, seq: u64) -> Window {
+        Window {
+            site: "t".into(),
+            vehicle: vehicle.into(),
+            frame: "site-enu".into(),
+            dt: 0.1,
+            max_gap: 0.5,
+            points: std::array::from_fn(|k| {
+                [0.4 - 0.02 * k as f64, 0.1 * seq as f64, 1.0 - 0.06 * k as f64]
+            }),
+            t_last_ns: seq as i64,
+            seq,
+            created_ns: 3,
+        }
+    }
+
+    fn cx<'a>(out: &'a Topic, dt: f64) -> BuildCx<'a> {
+        BuildCx {
+            base_dir: Path::new(env!("CARGO_MANIFEST_DIR")),
+            site: "t",
+            id: "gan",
+            type_name: "gan",
+            inputs: &[Topic::Window],
+            output: Some(out),
+            upstream_dt: UpstreamDt::Known(dt),
+        }
+    }
+
+    /// Over the in-memory bus, through ONNX Runtime: every window answered with its K samples
+    /// and their mean, exactly as the generator gives them for the window's own seeded noise
+    /// (so batching across vehicles changes nothing); a non-finite window counted.
+    #[test]
+    fn answers_every_window_with_its_seeded_samples() {
+        let cfg: GanConfig =
+            toml::from_str("model = \"models/gan-demo\"\nsamples = 6\nmax_batch = 3").unwrap();
+        let out = Topic::Prediction { model: "gan".into() };
+        let stage = cfg.build(&cx(&out, 0.1)).expect("build");
+        let mut ws: Vec<Window> = (0..7)
+            .map(|i| window(if i % 2 == 0 { "a" } else { "b" }, i))
+            .collect();
+        let mut bad = window("a", 99);
+        bad.points[0][2] = f64::INFINITY;
+        ws.insert(3, bad);
+        let msgs = ws
+            .iter()
+            .map(|w| (w.vehicle.clone(), AnyMessage::Window(w.clone())))
+            .collect();
+        let d = drive(Box::new(stage), "t", &[(Topic::Window, msgs)], Some(&out), 2).unwrap();
+        if let Err(e) = &d.result {
+            panic!("the component failed: {e}");
+        }
+        let preds = d.messages::<Prediction>();
+        assert_eq!(preds.len(), 7);
+        assert_eq!(d.counters.dropped.get("non_finite"), Some(&1));
+        let mut g =
+            Generator::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gan-demo"), 1)
+                .unwrap();
+        for p in &preds {
+            let w = window(&p.vehicle, p.window_seq);
+            let mut z = Vec::new();
+            window_noise_into(&mut z, 0, &w.vehicle, w.seq, 6, g.noise_dim, Design::default());
+            let want = g.predict(&[w.points], &z, 6).unwrap().remove(0);
+            assert_eq!(p.points, want.mean);
+            assert_eq!(p.samples.as_deref(), Some(want.samples.as_slice()));
+        }
+    }
+
+    #[test]
+    fn a_model_of_another_dt_is_refused_and_a_missing_one_named() {
+        let cfg: GanConfig = toml::from_str("model = \"models/gan-demo\"").unwrap();
+        let out = Topic::Prediction { model: "gan".into() };
+        assert!(matches!(
+            cfg.build(&cx(&out, 0.2)),
+            Err(BuildError::DtMismatch { .. })
+        ));
+        let missing: GanConfig = toml::from_str("model = \"models/no-such-model\"").unwrap();
+        match missing.build(&cx(&out, 0.1)) {
+            Err(BuildError::ModelInterface(e)) => {
+                assert!(e.to_string().contains("no-such-model"), "{e}")
+            }
+            Err(e) => panic!("expected ModelInterface, got {e}"),
+            Ok(_) => panic!("a missing model was accepted"),
         }
     }
 }

@@ -14,12 +14,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 use tracing::info;
 
-use crate::component::{BuildError, Component, ComponentError};
-use crate::gmr::model::GmrModel;
-use crate::msg::{Prediction, Window, now_ns};
-use crate::pipeline::BuildCx;
-use crate::runtime::Io;
-use crate::stages::predictor::{check_dt, prediction_model, refuse, window_dt};
+use crate::predict::gmr::model::GmrModel;
+use crate::core::msg::{Prediction, Window, now_ns};
+use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
+use crate::stages::prediction::{check_dt, prediction_model, refuse, window_dt};
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -42,19 +40,14 @@ fn yes() -> bool {
 }
 
 impl GmrConfig {
-    pub fn problems(&self, cx: &crate::pipeline::CheckCx) -> Vec<String> {
-        let p = cx.resolve(&self.model);
-        if p.is_file() {
-            Vec::new()
-        } else {
-            vec![format!("model {} does not exist", p.display())]
-        }
+    pub fn problems(&self) -> Vec<String> {
+        Vec::new()
     }
 
     pub fn build(&self, cx: &BuildCx) -> Result<GmrStage, BuildError> {
         let model_name = prediction_model(cx)?;
         let path = cx.resolve(&self.model);
-        let model = GmrModel::load(&path).map_err(|e| BuildError::Invalid(e.to_string()))?;
+        let model = GmrModel::load(&path)?;
         check_dt(&path, model.file.dt, window_dt(cx)?)?;
         info!(model = %path.display(), version = %model.file.version, components = model.file.components, "gmr model loaded");
         Ok(GmrStage {
@@ -110,7 +103,7 @@ impl Component for GmrStage {
     fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
         let dt = self.model.file.dt.unwrap_or(f64::NAN);
         while let Some(m) = io.recv() {
-            let Some(w) = io.decode::<Window>(&m.payload) else {
+            let Some(w) = io.decode::<Window>(m.payload) else {
                 continue;
             };
             if let Some((reason, detail)) = refuse(&w, dt, &self.model.file.frame) {
@@ -126,21 +119,87 @@ impl Component for GmrStage {
 
 #[cfg(test)]
 mod tests {
+    use std::path::Path;
+
     use super::*;
+    use crate::bus::Topic;
+    use crate::component::UpstreamDt;
+    use crate::component::harness::drive;
+    use crate::core::msg::{AnyMessage, HORIZON};
+    use crate::stages::prediction::refuse;
+
+    fn window(seq: u64, dt: f64) -> Window {
+        Window {
+            site: "t".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            dt,
+            max_gap: 0.5,
+            points: std::array::from_fn(|k| [0.3 - 0.01 * k as f64, -0.1, 1.2 - 0.05 * k as f64]),
+            t_last_ns: seq as i64,
+            seq,
+            created_ns: 0,
+        }
+    }
+
+    fn config() -> GmrConfig {
+        toml::from_str(r#"model = "models/gmr-demo/gmr.json""#).expect("config")
+    }
+
+    fn cx<'a>(out: &'a Topic, dt: f64) -> BuildCx<'a> {
+        BuildCx {
+            base_dir: Path::new(env!("CARGO_MANIFEST_DIR")),
+            site: "t",
+            id: "gmr",
+            type_name: "gmr",
+            inputs: &[Topic::Window],
+            output: Some(out),
+            upstream_dt: UpstreamDt::Known(dt),
+        }
+    }
+
+    /// Over the in-memory bus: the shipped demo model's conditional mean and covariances for
+    /// each window it can answer; a window of another dt is counted, not answered.
+    #[test]
+    fn answers_with_the_models_mean_and_covariance() {
+        let out = Topic::Prediction { model: "gmr".into() };
+        let stage = config().build(&cx(&out, 0.1)).expect("build");
+        let model = GmrModel::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gmr-demo/gmr.json"))
+            .expect("model");
+        let msgs = [window(0, 0.1), window(1, 0.2), window(2, 0.1)]
+            .into_iter()
+            .map(|w| ("v".to_string(), AnyMessage::Window(w)))
+            .collect();
+        let d = drive(Box::new(stage), "t", &[(Topic::Window, msgs)], Some(&out), 1).unwrap();
+        if let Err(e) = &d.result {
+            panic!("the component failed: {e}");
+        }
+        let preds = d.messages::<Prediction>();
+        assert_eq!(preds.iter().map(|p| p.window_seq).collect::<Vec<_>>(), [0, 2]);
+        for p in &preds {
+            assert_eq!(p.points, model.predict(&window(p.window_seq, 0.1).points));
+            assert_eq!(p.cov.as_ref().map(Vec::len), Some(HORIZON));
+            assert_eq!(p.model_version, model.file.version);
+        }
+        assert_eq!(d.counters.dropped.get("dt_mismatch"), Some(&1));
+    }
+
+    /// A model of another dt than the window stage's is refused at build, as one typed error.
+    #[test]
+    fn a_model_of_another_dt_is_refused_at_build() {
+        let out = Topic::Prediction { model: "gmr".into() };
+        match config().build(&cx(&out, 0.2)) {
+            Err(BuildError::DtMismatch {
+                model_dt, stage_dt, ..
+            }) => assert_eq!((model_dt, stage_dt), (0.1, 0.2)),
+            Err(e) => panic!("expected DtMismatch, got {e}"),
+            Ok(_) => panic!("a dt mismatch was accepted"),
+        }
+    }
 
     #[test]
     fn windows_a_model_cannot_answer_are_refused_with_a_reason() {
-        let mut w = Window {
-            site: "s".into(),
-            vehicle: "v".into(),
-            frame: "site-enu".into(),
-            dt: 0.1,
-            max_gap: 0.5,
-            points: [[0.0; 3]; crate::msg::HORIZON],
-            t_last_ns: 0,
-            seq: 3,
-            created_ns: 0,
-        };
+        let mut w = window(3, 0.1);
         assert_eq!(refuse(&w, 0.1, "site-enu"), None);
         assert_eq!(
             refuse(&w, 0.2, "site-enu").map(|r| r.0),

@@ -5,13 +5,12 @@
 pub mod cv;
 pub mod gan;
 pub mod gmr;
-pub mod predictor;
+pub mod prediction;
 pub mod score;
 pub mod window;
 
 use crate::bus::Topic;
-use crate::component::{BuildError, Component};
-use crate::pipeline::{BuildCx, CheckCx};
+use crate::component::{BuildCx, BuildError, Component};
 
 #[derive(Debug, Clone)]
 pub enum StageConfig {
@@ -41,19 +40,27 @@ impl StageConfig {
         }
     }
 
-    pub fn problems(&self, cx: &CheckCx) -> Vec<String> {
+    pub fn problems(&self) -> Vec<String> {
         match self {
             Self::Window(c) => c.problems(),
             Self::Cv(c) => c.problems(),
-            Self::Gmr(c) => c.problems(cx),
-            Self::Gan(c) => c.problems(cx),
-            Self::Score(c) => c.problems(cx),
+            Self::Gmr(c) => c.problems(),
+            Self::Gan(c) => c.problems(),
+            Self::Score(c) => c.problems(),
         }
     }
 
     /// Does this stage join several inputs (`inputs = [...]`)?
     pub fn joins(&self) -> bool {
         matches!(self, Self::Score(_))
+    }
+
+    /// The step of the windows this stage emits (a window stage's dt).
+    pub fn output_dt(&self) -> Option<f64> {
+        match self {
+            Self::Window(c) => Some(c.dt),
+            _ => None,
+        }
     }
 
     /// Can this stage take `t` as input?

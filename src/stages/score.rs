@@ -17,12 +17,10 @@ use serde::Deserialize;
 use tracing::info;
 
 use crate::bus::Topic;
-use crate::component::{BuildError, Component, ComponentError};
-use crate::gan::Discriminator;
-use crate::msg::{HORIZON, Message, Point, Prediction, Score, Window, now_ns};
-use crate::pipeline::BuildCx;
-use crate::resample::secs_to_ns;
-use crate::runtime::{Io, Recv};
+use crate::predict::gan::Discriminator;
+use crate::core::msg::{HORIZON, Point, Prediction, Score, Window, now_ns};
+use crate::core::resample::secs_to_ns;
+use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -61,12 +59,8 @@ fn yes() -> bool {
 }
 
 impl ScoreConfig {
-    pub fn problems(&self, cx: &crate::pipeline::CheckCx) -> Vec<String> {
+    pub fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
-        let f = cx.resolve(&self.model).join("discriminator.onnx");
-        if !f.is_file() {
-            out.push(format!("{} does not exist", f.display()));
-        }
         if self.max_batch == 0 || self.max_windows == 0 || self.max_pending == 0 {
             out.push("max_batch, max_windows and max_pending must be >= 1".into());
         }
@@ -74,18 +68,19 @@ impl ScoreConfig {
     }
 
     pub fn build(&self, cx: &BuildCx) -> Result<ScoreStage, BuildError> {
-        if cx.entry.inputs.first() != Some(&Topic::Window) {
-            return Err(BuildError::Invalid(
-                "score needs \"window\" as its first input".into(),
-            ));
+        if cx.inputs.first() != Some(&Topic::Window) {
+            return Err(BuildError::FirstInput {
+                type_name: cx.type_name.to_string(),
+                want: "window",
+            });
         }
         let dir = cx.resolve(&self.model);
-        let model = Discriminator::open(&dir).map_err(|e| BuildError::Invalid(e.to_string()))?;
+        let model = Discriminator::open(&dir)?;
         info!(model = %model.model.path.display(), "discriminator loaded");
         Ok(ScoreStage {
             cfg: self.clone(),
             model,
-            models: cx.entry.inputs.len() - 1,
+            models: cx.inputs.len() - 1,
             recent: HashMap::new(),
             awaiting: HashMap::new(),
             order: VecDeque::new(),
@@ -216,7 +211,7 @@ impl ScoreStage {
         let scores = self
             .model
             .score(jobs.iter().map(|j| (&j.window.points, &j.future)))
-            .map_err(|e| ComponentError::Failed(e.to_string()))?;
+            ?;
         let now = now_ns();
         for (j, s) in jobs.into_iter().zip(scores) {
             let msg = Score {
@@ -250,7 +245,7 @@ impl Component for ScoreStage {
             match io.recv_until(deadline) {
                 Recv::Msg(m) => {
                     match io.input_topic(m.input).cloned() {
-                        Some(Topic::Window) => match Window::decode(&m.payload) {
+                        Some(Topic::Window) => match m.payload.decode::<Window>() {
                             Ok(w) => {
                                 self.add_window(w, io);
                                 if !self.pending.is_empty() {
@@ -259,7 +254,7 @@ impl Component for ScoreStage {
                             }
                             Err(e) => io.drop_msg("malformed", e),
                         },
-                        Some(Topic::Prediction { .. }) => match Prediction::decode(&m.payload) {
+                        Some(Topic::Prediction { .. }) => match m.payload.decode::<Prediction>() {
                             Ok(p) => self.add_prediction(p, io),
                             Err(e) => io.drop_msg("malformed", e),
                         },
@@ -286,5 +281,134 @@ impl Component for ScoreStage {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+    use crate::component::UpstreamDt;
+    use crate::component::harness::drive;
+    use crate::core::msg::AnyMessage;
+
+    const DT_NS: i64 = 100_000_000;
+
+    /// Window `seq` of one straight descent: its points are grid points seq..seq+9.
+    fn window(seq: u64) -> Window {
+        Window {
+            site: "t".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            dt: 0.1,
+            max_gap: 0.5,
+            points: std::array::from_fn(|k| {
+                let i = (seq as usize + k) as f64;
+                [0.3 - 0.01 * i, 0.0, 1.5 - 0.04 * i]
+            }),
+            t_last_ns: (seq as i64 + 9) * DT_NS,
+            seq,
+            created_ns: 11,
+        }
+    }
+
+    fn prediction(seq: u64, model: &str) -> Prediction {
+        let w = window(seq);
+        Prediction {
+            site: "t".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            model: model.into(),
+            model_version: "test".into(),
+            window_seq: seq,
+            t_last_ns: w.t_last_ns,
+            dt: 0.1,
+            points: std::array::from_fn(|k| [w.points[9][0], 0.0, w.points[9][2] - 0.01 * k as f64]),
+            samples: None,
+            cov: None,
+            window_created_ns: w.created_ns,
+            predicted_ns: 0,
+        }
+    }
+
+    /// Over the in-memory bus, through ONNX Runtime: each prediction is paired with its window
+    /// (also when it arrives first), the real future of window s is window s+10's points, and
+    /// every score is the discriminator's on that pair; a prediction whose window never comes is
+    /// counted as `window_missing`.
+    #[test]
+    fn pairs_predictions_with_their_windows_and_the_real_future() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cfg: ScoreConfig = toml::from_str("model = \"models/gan-demo\"\nmax_batch = 4").unwrap();
+        let inputs = [
+            Topic::Window,
+            Topic::Prediction { model: "cv".into() },
+        ];
+        let cx = BuildCx {
+            base_dir: root,
+            site: "t",
+            id: "score",
+            type_name: "score",
+            inputs: &inputs,
+            output: Some(&Topic::Score),
+            upstream_dt: UpstreamDt::Known(0.1),
+        };
+        let stage = cfg.build(&cx).expect("build");
+        let windows: Vec<(String, AnyMessage)> = (0..14)
+            .map(|s| ("v".to_string(), AnyMessage::Window(window(s))))
+            .collect();
+        // Predictions of windows 0..14 and one of a window that never comes (seq 50).
+        let preds: Vec<(String, AnyMessage)> = (0..14)
+            .chain([50])
+            .map(|s| ("v".to_string(), AnyMessage::Prediction(prediction(s, "cv"))))
+            .collect();
+        // The harness feeds the predictions after the windows; the join does not care.
+        let d = drive(
+            Box::new(stage),
+            "t",
+            &[(inputs[0].clone(), windows), (inputs[1].clone(), preds)],
+            Some(&Topic::Score),
+            4,
+        )
+        .unwrap();
+        if let Err(e) = &d.result {
+            panic!("the component failed: {e}");
+        }
+        let scores = d.messages::<Score>();
+        let truth: Vec<u64> = scores.iter().filter(|s| s.model == "truth").map(|s| s.window_seq).collect();
+        let cv: Vec<u64> = scores.iter().filter(|s| s.model == "cv").map(|s| s.window_seq).collect();
+        assert_eq!(truth, [0, 1, 2, 3]); // windows 10..13 exist: the futures of 0..3
+        let mut cv_sorted = cv.clone();
+        cv_sorted.sort();
+        assert_eq!(cv_sorted, (0..14).collect::<Vec<_>>());
+        assert_eq!(d.counters.dropped.get("window_missing"), Some(&1));
+        let mut disc = Discriminator::open(&root.join("models/gan-demo")).unwrap();
+        for s in &scores {
+            let w = window(s.window_seq);
+            let future = if s.model == "truth" {
+                window(s.window_seq + 10).points
+            } else {
+                prediction(s.window_seq, "cv").points
+            };
+            let want = disc.score([(&w.points, &future)].into_iter()).unwrap()[0];
+            assert!((s.score - want).abs() < 1e-6, "{} {}: {} vs {want}", s.model, s.window_seq, s.score);
+            assert_eq!(s.window_created_ns, 11);
+        }
+    }
+
+    #[test]
+    fn score_needs_window_as_its_first_input() {
+        let cfg: ScoreConfig = toml::from_str("model = \"models/gan-demo\"").unwrap();
+        let inputs = [Topic::Prediction { model: "cv".into() }, Topic::Window];
+        let cx = BuildCx {
+            base_dir: Path::new(env!("CARGO_MANIFEST_DIR")),
+            site: "t",
+            id: "score",
+            type_name: "score",
+            inputs: &inputs,
+            output: Some(&Topic::Score),
+            upstream_dt: UpstreamDt::None,
+        };
+        assert!(matches!(cfg.build(&cx), Err(BuildError::FirstInput { .. })));
     }
 }

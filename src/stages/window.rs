@@ -1,251 +1,27 @@
 //! Stage `window`: per vehicle, resamples the irregular track at a fixed `dt` and emits the
-//! last 10 points as a [`Window`] at every `stride`-th new grid point.
+//! last 10 points as a [`crate::core::msg::Window`] at every `stride`-th new grid point, by the
+//! pure core [`crate::predict::windower`] (its config, [`WindowConfig`], is this stage's).
 //!
-//! Resampling is [`crate::resample::Resampler`] (shared with `touchdown report`). Non-finite,
-//! out-of-order and duplicate-time samples are dropped and counted; a gap longer than `max_gap`
-//! restarts the vehicle's track; a vehicle not heard from for `evict_after` seconds (wall clock)
-//! is forgotten; at most `max_vehicles` are tracked (a new one beyond that is dropped, counted).
-//! Memory per vehicle is one resampler and 10 points. End of input: ends after the last
-//! window; nothing is held back, because a window is emitted as soon as its last point exists.
+//! Samples the core refuses (non-finite, out of order, duplicate time, unknown or invalid
+//! vehicle, over `max_vehicles`) are dropped and counted by reason, as are payloads whose vehicle
+//! differs from their key's. Memory per vehicle is one resampler and 10 points. End of input:
+//! ends after the last window; nothing is held back, because a window is emitted as soon as its
+//! last point exists.
 
-use std::collections::{HashMap, VecDeque};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use serde::Deserialize;
-use tracing::{debug, info};
+use tracing::info;
 
-use crate::component::{BuildError, Component, ComponentError};
-use crate::msg::{HORIZON, Message, Point, Position, Window, now_ns, validate_id};
-use crate::pipeline::BuildCx;
-use crate::resample::Resampler;
-use crate::runtime::Io;
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WindowConfig {
-    /// Resampling step, seconds. Models downstream must have been trained at the same dt.
-    pub dt: f64,
-    /// Emit every `stride`-th window (1 = at every new grid point).
-    #[serde(default = "default_stride")]
-    pub stride: u32,
-    /// Longest gap between samples to interpolate across, seconds; a longer one restarts the track.
-    #[serde(default = "default_max_gap")]
-    pub max_gap: f64,
-    /// Forget a vehicle not heard from for this many wall-clock seconds.
-    #[serde(default = "default_evict_after")]
-    pub evict_after: f64,
-    /// Most vehicles tracked at once.
-    #[serde(default = "default_max_vehicles")]
-    pub max_vehicles: usize,
-    /// Vehicles to accept (exact ids, or prefixes ending in `*`); empty accepts every vehicle.
-    #[serde(default)]
-    pub allow: Vec<String>,
-}
-
-fn default_stride() -> u32 {
-    1
-}
-fn default_max_gap() -> f64 {
-    0.5
-}
-fn default_evict_after() -> f64 {
-    60.0
-}
-fn default_max_vehicles() -> usize {
-    1024
-}
+use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
+use crate::core::msg::Position;
+pub use crate::predict::windower::WindowConfig;
+use crate::predict::windower::Windower;
 
 impl WindowConfig {
-    pub fn problems(&self) -> Vec<String> {
-        let mut out = Vec::new();
-        if !(self.dt > 0.0 && self.dt.is_finite()) {
-            out.push(format!("dt = {} must be > 0 seconds", self.dt));
-        }
-        if self.stride == 0 {
-            out.push("stride must be >= 1".into());
-        }
-        if self.max_gap.is_nan() || self.max_gap < self.dt {
-            out.push(format!(
-                "max_gap = {} must be >= dt = {}",
-                self.max_gap, self.dt
-            ));
-        }
-        if self.evict_after.is_nan() || self.evict_after <= 0.0 {
-            out.push(format!("evict_after = {} must be > 0", self.evict_after));
-        }
-        if self.max_vehicles == 0 {
-            out.push("max_vehicles must be >= 1".into());
-        }
-        for a in &self.allow {
-            if let Err(e) = validate_id("vehicle", a.strip_suffix('*').unwrap_or(a)) {
-                out.push(format!("allow: {e}"));
-            }
-        }
-        out
-    }
-
     pub fn build(&self, _cx: &BuildCx) -> Result<WindowStage, BuildError> {
         Ok(WindowStage {
             windower: Windower::new(self.clone()),
         })
-    }
-}
-
-struct Track {
-    resampler: Resampler,
-    points: VecDeque<(i64, Point)>,
-    /// Grid points since the buffer first held 10 (after the last restart).
-    since_full: u64,
-    next_seq: u64,
-    last_heard: Instant,
-}
-
-/// A sample that was not used, with the counter it goes to.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Dropped {
-    pub reason: &'static str,
-    pub detail: String,
-}
-
-/// The windowing state of all vehicles (no I/O: what the stage and its tests drive).
-pub struct Windower {
-    cfg: WindowConfig,
-    tracks: HashMap<String, Track>,
-    last_sweep: Option<Instant>,
-    /// Track restarts after gaps, and evictions, so far.
-    pub resets: u64,
-    pub evicted: u64,
-}
-
-impl Windower {
-    pub fn new(cfg: WindowConfig) -> Self {
-        Self {
-            cfg,
-            tracks: HashMap::new(),
-            last_sweep: None,
-            resets: 0,
-            evicted: 0,
-        }
-    }
-
-    pub fn vehicles(&self) -> usize {
-        self.tracks.len()
-    }
-
-    fn allowed(&self, vehicle: &str) -> bool {
-        self.cfg.allow.is_empty()
-            || self.cfg.allow.iter().any(|a| match a.strip_suffix('*') {
-                Some(prefix) => vehicle.starts_with(prefix),
-                None => a == vehicle,
-            })
-    }
-
-    /// Forgets vehicles silent for longer than `evict_after`, at most once a second.
-    fn sweep(&mut self, now: Instant) {
-        if self
-            .last_sweep
-            .is_some_and(|t| now.duration_since(t) < Duration::from_secs(1))
-        {
-            return;
-        }
-        self.last_sweep = Some(now);
-        let limit = Duration::from_secs_f64(self.cfg.evict_after);
-        let before = self.tracks.len();
-        self.tracks.retain(|v, t| {
-            let keep = now.duration_since(t.last_heard) <= limit;
-            if !keep {
-                debug!(vehicle = %v, "evicted: silent for more than {limit:?}");
-            }
-            keep
-        });
-        self.evicted += (before - self.tracks.len()) as u64;
-    }
-
-    /// Feeds one position; returns the windows it completes.
-    pub fn push(&mut self, pos: &Position, now: Instant) -> Result<Vec<Window>, Dropped> {
-        self.sweep(now);
-        if let Err(e) = validate_id("vehicle", &pos.vehicle) {
-            return Err(Dropped {
-                reason: "invalid_vehicle",
-                detail: e.to_string(),
-            });
-        }
-        if !self.allowed(&pos.vehicle) {
-            return Err(Dropped {
-                reason: "unknown_vehicle",
-                detail: format!("vehicle {} not in allow", pos.vehicle),
-            });
-        }
-        if !self.tracks.contains_key(&pos.vehicle) {
-            if self.tracks.len() >= self.cfg.max_vehicles {
-                return Err(Dropped {
-                    reason: "vehicle_limit",
-                    detail: format!(
-                        "vehicle {} over max_vehicles = {}",
-                        pos.vehicle, self.cfg.max_vehicles
-                    ),
-                });
-            }
-            self.tracks.insert(
-                pos.vehicle.clone(),
-                Track {
-                    resampler: Resampler::new(self.cfg.dt, self.cfg.max_gap),
-                    points: VecDeque::with_capacity(HORIZON),
-                    since_full: 0,
-                    next_seq: 0,
-                    last_heard: now,
-                },
-            );
-        }
-        let Some(track) = self.tracks.get_mut(&pos.vehicle) else {
-            return Ok(Vec::new());
-        };
-        let accepted = track
-            .resampler
-            .push(pos.t_ns, pos.point())
-            .map_err(|r| Dropped {
-                reason: r.name(),
-                detail: format!(
-                    "vehicle {} t_ns {} (last accepted {:?})",
-                    pos.vehicle,
-                    pos.t_ns,
-                    track.resampler.last_time_ns()
-                ),
-            })?;
-        track.last_heard = now;
-        if accepted.reset {
-            self.resets += 1;
-            info!(vehicle = %pos.vehicle, t_ns = pos.t_ns, "track restarted after a gap over {} s", self.cfg.max_gap);
-            track.points.clear();
-            track.since_full = 0;
-        }
-        let mut out = Vec::new();
-        for (t, p) in accepted.points {
-            if track.points.len() == HORIZON {
-                track.points.pop_front();
-                track.since_full += 1;
-            }
-            track.points.push_back((t, p));
-            if track.points.len() == HORIZON && track.since_full % u64::from(self.cfg.stride) == 0 {
-                let mut points = [[0.0; 3]; HORIZON];
-                for (slot, (_, q)) in points.iter_mut().zip(&track.points) {
-                    *slot = *q;
-                }
-                out.push(Window {
-                    site: pos.site.clone(),
-                    vehicle: pos.vehicle.clone(),
-                    frame: pos.frame.clone(),
-                    dt: self.cfg.dt,
-                    max_gap: self.cfg.max_gap,
-                    points,
-                    t_last_ns: t,
-                    seq: track.next_seq,
-                    created_ns: now_ns(),
-                });
-                track.next_seq += 1;
-            }
-        }
-        Ok(out)
     }
 }
 
@@ -256,7 +32,7 @@ pub struct WindowStage {
 impl Component for WindowStage {
     fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
         while let Some(m) = io.recv() {
-            let pos = match Position::decode(&m.payload) {
+            let pos = match m.payload.decode::<Position>() {
                 Ok(p) if p.vehicle == m.vehicle => p,
                 Ok(p) => {
                     io.drop_msg(
@@ -291,129 +67,77 @@ impl Component for WindowStage {
 
 #[cfg(test)]
 mod tests {
+    use std::path::Path;
+
     use super::*;
+    use crate::bus::Topic;
+    use crate::component::UpstreamDt;
+    use crate::component::harness::drive;
+    use crate::core::msg::{AnyMessage, Window};
+    use crate::core::resample::secs_to_ns;
 
-    fn cfg(stride: u32) -> WindowConfig {
-        WindowConfig {
-            dt: 0.1,
-            stride,
-            max_gap: 0.5,
-            evict_after: 10.0,
-            max_vehicles: 2,
-            allow: Vec::new(),
-        }
-    }
-
-    fn pos(vehicle: &str, t: f64, x: f64) -> Position {
+    fn pos(vehicle: &str, t: f64) -> Position {
         Position {
-            site: "s".into(),
+            site: "t".into(),
             vehicle: vehicle.into(),
             source: "test".into(),
             frame: "site-enu".into(),
-            t_ns: crate::resample::secs_to_ns(t),
+            t_ns: secs_to_ns(t),
             recv_ns: 0,
             seq: 0,
-            x,
-            y: 2.0 * x,
+            x: t,
+            y: 2.0 * t,
             z: 1.0,
         }
     }
 
+    /// Over the in-memory bus, with a queue of 2: the windows the core makes, in order; a
+    /// payload whose vehicle is not its key's, one of another type and an out-of-order sample
+    /// are each counted by reason.
     #[test]
-    fn emits_the_last_ten_grid_points_once_full() {
-        let mut w = Windower::new(cfg(1));
-        let now = Instant::now();
-        let mut got = Vec::new();
-        // Samples every 0.05 s with x = t: grid points at 0.0, 0.1, ... have x = t.
-        for i in 0..=40 {
-            let t = i as f64 * 0.05;
-            got.extend(w.push(&pos("a", t, t), now).unwrap());
+    fn publishes_the_cores_windows_and_counts_every_refusal() {
+        let cfg: WindowConfig = toml::from_str("dt = 0.1").expect("config");
+        let cx = BuildCx {
+            base_dir: Path::new("."),
+            site: "t",
+            id: "window",
+            type_name: "window",
+            inputs: &[Topic::Position],
+            output: Some(&Topic::Window),
+            upstream_dt: UpstreamDt::None,
+        };
+        let stage = cfg.build(&cx).expect("build");
+        let mut msgs: Vec<(String, AnyMessage)> = (0..=40)
+            .map(|i| ("a".to_string(), AnyMessage::Position(pos("a", i as f64 * 0.05))))
+            .collect();
+        msgs.insert(5, ("a".into(), AnyMessage::Position(pos("b", 0.3))));
+        msgs.insert(6, ("a".into(), AnyMessage::Score(crate::core::msg::Score {
+            site: "t".into(),
+            vehicle: "a".into(),
+            model: "m".into(),
+            scorer: "s".into(),
+            window_seq: 0,
+            t_last_ns: 0,
+            score: 0.0,
+            window_created_ns: 0,
+            scored_ns: 0,
+        })));
+        msgs.push(("a".into(), AnyMessage::Position(pos("a", 1.0))));
+        let d = drive(Box::new(stage), "t", &[(Topic::Position, msgs)], Some(&Topic::Window), 2)
+            .unwrap();
+        if let Err(e) = &d.result {
+            panic!("the component failed: {e}");
         }
+        let windows = d.messages::<Window>();
         // Grid 0.0..=2.0 is 21 points: windows end at 0.9, 1.0, ..., 2.0.
-        assert_eq!(got.len(), 12);
-        let first = &got[0];
-        assert_eq!(first.t_last_ns, 900_000_000);
-        assert_eq!(first.seq, 0);
-        for (k, p) in first.points.iter().enumerate() {
-            assert!((p[0] - k as f64 * 0.1).abs() < 1e-9 && (p[1] - 2.0 * p[0]).abs() < 1e-9);
-        }
-        assert_eq!(got[11].seq, 11);
-        assert_eq!(got[11].t_last_ns, 2_000_000_000);
-    }
-
-    #[test]
-    fn vehicles_outside_the_allow_list_are_dropped() {
-        let mut w = Windower::new(WindowConfig {
-            allow: vec!["uas-1".into(), "sim-*".into()],
-            ..cfg(1)
-        });
-        let now = Instant::now();
-        w.push(&pos("uas-1", 0.0, 0.0), now).unwrap();
-        w.push(&pos("sim-linear-4", 0.0, 0.0), now).unwrap();
-        let d = w.push(&pos("uas-2", 0.0, 0.0), now).unwrap_err();
-        assert_eq!(d.reason, "unknown_vehicle");
-        assert!(d.detail.contains("uas-2"));
-    }
-
-    #[test]
-    fn stride_skips_windows() {
-        let mut w = Windower::new(cfg(5));
-        let now = Instant::now();
-        let n: usize = (0..=40)
-            .map(|i| w.push(&pos("a", i as f64 * 0.05, 0.0), now).unwrap().len())
-            .sum();
-        assert_eq!(n, 3); // windows ending at 0.9, 1.4, 1.9
-    }
-
-    #[test]
-    fn bad_samples_are_dropped_with_a_reason_and_tracks_survive() {
-        let mut w = Windower::new(cfg(1));
-        let now = Instant::now();
-        for i in 0..10 {
-            w.push(&pos("a", i as f64 * 0.1, 0.0), now).unwrap();
-        }
-        let reason = |r: Result<Vec<Window>, Dropped>| r.unwrap_err().reason;
-        assert_eq!(reason(w.push(&pos("a", 0.5, 0.0), now)), "out_of_order");
-        assert_eq!(reason(w.push(&pos("a", 0.9, 0.0), now)), "duplicate_time");
-        assert_eq!(reason(w.push(&pos("a", 0.95, f64::NAN), now)), "non_finite");
-        assert_eq!(
-            reason(w.push(&pos("a/b", 1.0, 0.0), now)),
-            "invalid_vehicle"
-        );
-        // The track is intact: the next good sample completes the window ending at 1.0.
-        let ws = w.push(&pos("a", 1.0, 0.0), now).unwrap();
-        assert_eq!(ws.len(), 1);
-        assert_eq!(ws[0].seq, 1);
-    }
-
-    #[test]
-    fn gaps_restart_and_silent_vehicles_are_evicted() {
-        let mut w = Windower::new(cfg(1));
-        let t0 = Instant::now();
-        for i in 0..10 {
-            w.push(&pos("a", i as f64 * 0.1, 0.0), t0).unwrap();
-        }
-        // A 1 s gap: the track restarts, so the next window needs 10 new points.
-        assert!(w.push(&pos("a", 1.9, 0.0), t0).unwrap().is_empty());
-        assert_eq!(w.resets, 1);
-        let more: usize = (1..=9)
-            .map(|i| {
-                w.push(&pos("a", 1.9 + i as f64 * 0.1, 0.0), t0)
-                    .unwrap()
-                    .len()
-            })
-            .sum();
-        assert_eq!(more, 1);
-        // Vehicle limit 2: a third vehicle is refused while both are fresh...
-        w.push(&pos("b", 0.0, 0.0), t0).unwrap();
-        assert_eq!(
-            w.push(&pos("c", 0.0, 0.0), t0).unwrap_err().reason,
-            "vehicle_limit"
-        );
-        // ...and accepted once the others have been silent for longer than evict_after.
-        let later = t0 + Duration::from_secs(11);
-        w.push(&pos("c", 0.0, 0.0), later).unwrap();
-        assert_eq!(w.evicted, 2);
-        assert_eq!(w.vehicles(), 1);
+        assert_eq!(windows.len(), 12);
+        assert_eq!(windows[0].t_last_ns, 900_000_000);
+        assert!(windows.iter().enumerate().all(|(i, w)| w.seq == i as u64));
+        assert!((windows[11].points[9][1] - 4.0).abs() < 1e-9);
+        assert_eq!(d.counters.dropped.get("vehicle_mismatch"), Some(&1));
+        assert_eq!(d.counters.dropped.get("malformed"), Some(&1));
+        assert_eq!(d.counters.dropped.get("out_of_order"), Some(&1));
+        assert_eq!(d.counters.received, 44);
+        assert_eq!(d.counters.sent, 12);
     }
 }

@@ -1,0 +1,317 @@
+//! In-memory backend: every [`MemoryBus`] made from one [`Hub`] is a component's view of the
+//! same process-local bus, with the guarantees of the contract ([`super`]) and no encoding: the
+//! typed values are handed over as they are. For tests of components and of the contract; a
+//! pipeline file never selects it.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use super::{Bus, BusError, Declared, Delivery, Payload, Publish, Receipts, Topic};
+use crate::core::msg::Outgoing;
+
+struct Subscription {
+    id: u64,
+    topic: Topic,
+    consumer: String,
+    input: usize,
+    queue: flume::Sender<Delivery>,
+}
+
+#[derive(Default)]
+struct State {
+    next_id: u64,
+    subscriptions: Vec<Subscription>,
+    /// Liveliness: component id -> how many announcements are live.
+    alive: BTreeMap<String, usize>,
+    /// (producer, consumer) pairs whose end of stream is confirmed.
+    receipts: BTreeSet<(String, String)>,
+}
+
+/// One in-process bus, shared by the [`MemoryBus`] handles made from it.
+#[derive(Clone, Default)]
+pub struct Hub {
+    inner: Arc<(Mutex<State>, Condvar)>,
+}
+
+impl Hub {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A handle on the hub for one site (as a zenoh session is one process's).
+    pub fn bus(&self, site: &str) -> MemoryBus {
+        MemoryBus {
+            hub: self.clone(),
+            site: site.to_string(),
+        }
+    }
+
+    fn state(&self) -> MutexGuard<'_, State> {
+        // A panic while holding the lock leaves plain data behind: keep using it.
+        self.inner.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn changed(&self) {
+        self.inner.1.notify_all();
+    }
+
+    /// Waits until `done` holds for the state, or `deadline`; returns whether it held.
+    fn wait_for(&self, deadline: Instant, mut done: impl FnMut(&State) -> bool) -> bool {
+        let mut st = self.state();
+        loop {
+            if done(&st) {
+                return true;
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return false;
+            }
+            st = match self.inner.1.wait_timeout(st, left) {
+                Ok((g, _)) => g,
+                Err(e) => e.into_inner().0,
+            };
+        }
+    }
+
+    /// The queues subscribed to `topic` (keys include the site), cloned out of the lock so that
+    /// a full queue blocks only its producer.
+    fn queues(&self, key: &(String, Topic)) -> Vec<(usize, String, flume::Sender<Delivery>)> {
+        self.state()
+            .subscriptions
+            .iter()
+            .filter(|s| s.topic == key.1 && s.consumer.starts_with(&key.0))
+            .map(|s| {
+                (
+                    s.input,
+                    s.consumer[key.0.len()..].to_string(),
+                    s.queue.clone(),
+                )
+            })
+            .collect()
+    }
+}
+
+/// One site's view of a [`Hub`].
+#[derive(Clone)]
+pub struct MemoryBus {
+    hub: Hub,
+    site: String,
+}
+
+/// Site-qualified component name, so that two sites on one hub never meet.
+fn scoped(site: &str, id: &str) -> String {
+    format!("{site}/{id}")
+}
+
+struct Unsubscribe {
+    hub: Hub,
+    id: u64,
+}
+
+impl Drop for Unsubscribe {
+    fn drop(&mut self) {
+        self.hub.state().subscriptions.retain(|s| s.id != self.id);
+        self.hub.changed();
+    }
+}
+
+struct Alive {
+    hub: Hub,
+    id: String,
+}
+
+impl Drop for Alive {
+    fn drop(&mut self) {
+        let mut st = self.hub.state();
+        if let Some(n) = st.alive.get_mut(&self.id) {
+            *n -= 1;
+            if *n == 0 {
+                st.alive.remove(&self.id);
+            }
+        }
+        drop(st);
+        self.hub.changed();
+    }
+}
+
+impl Bus for MemoryBus {
+    fn name(&self) -> &'static str {
+        "memory"
+    }
+
+    fn subscribe(
+        &self,
+        topic: &Topic,
+        consumer: &str,
+        input: usize,
+        queue: flume::Sender<Delivery>,
+    ) -> Result<Declared, BusError> {
+        let mut st = self.hub.state();
+        st.next_id += 1;
+        let id = st.next_id;
+        st.subscriptions.push(Subscription {
+            id,
+            topic: topic.clone(),
+            consumer: scoped(&self.site, consumer),
+            input,
+            queue,
+        });
+        drop(st);
+        self.hub.changed();
+        Ok(Box::new(Unsubscribe {
+            hub: self.hub.clone(),
+            id,
+        }))
+    }
+
+    fn publisher(&self, topic: &Topic) -> Result<Box<dyn Publish>, BusError> {
+        Ok(Box::new(MemoryPublisher {
+            hub: self.hub.clone(),
+            key: (format!("{}/", self.site), topic.clone()),
+        }))
+    }
+
+    fn announce(&self, component: &str) -> Result<Declared, BusError> {
+        let id = scoped(&self.site, component);
+        *self.hub.state().alive.entry(id.clone()).or_insert(0) += 1;
+        self.hub.changed();
+        Ok(Box::new(Alive {
+            hub: self.hub.clone(),
+            id,
+        }))
+    }
+
+    fn await_alive(&self, ids: &BTreeSet<String>, timeout: Duration) -> Result<(), BusError> {
+        let deadline = Instant::now() + timeout;
+        let missing = |st: &State| -> Vec<String> {
+            ids.iter()
+                .filter(|i| !st.alive.contains_key(&scoped(&self.site, i)))
+                .cloned()
+                .collect()
+        };
+        if self.hub.wait_for(deadline, |st| missing(st).is_empty()) {
+            return Ok(());
+        }
+        Err(BusError::StartupTimeout {
+            secs: timeout.as_secs_f64(),
+            missing: missing(&self.hub.state()),
+        })
+    }
+
+    /// In one process a subscription is its route: a consumer answers once it has subscribed.
+    fn await_routes(
+        &self,
+        topic: &Topic,
+        _producer: &str,
+        consumers: &BTreeSet<String>,
+        timeout: Duration,
+    ) -> Result<(), BusError> {
+        let deadline = Instant::now() + timeout;
+        let missing = |st: &State| -> Vec<String> {
+            consumers
+                .iter()
+                .filter(|c| {
+                    let c = scoped(&self.site, c);
+                    !st.subscriptions
+                        .iter()
+                        .any(|s| s.topic == *topic && s.consumer == c)
+                })
+                .cloned()
+                .collect()
+        };
+        if self.hub.wait_for(deadline, |st| missing(st).is_empty()) {
+            return Ok(());
+        }
+        Err(BusError::NoRoute {
+            secs: timeout.as_secs_f64(),
+            topic: topic.to_string(),
+            missing: missing(&self.hub.state()),
+        })
+    }
+
+    fn receipts(
+        &self,
+        producer: &str,
+        consumers: BTreeSet<String>,
+    ) -> Result<Box<dyn Receipts>, BusError> {
+        Ok(Box::new(MemoryReceipts {
+            hub: self.hub.clone(),
+            site: self.site.clone(),
+            producer: producer.to_string(),
+            consumers,
+        }))
+    }
+
+    fn close(&self) {}
+}
+
+struct MemoryPublisher {
+    hub: Hub,
+    /// (`site/`, topic).
+    key: (String, Topic),
+}
+
+impl Publish for MemoryPublisher {
+    fn topic(&self) -> &Topic {
+        &self.key.1
+    }
+
+    fn put(&mut self, vehicle: &str, msg: Outgoing<'_>) -> Result<(), BusError> {
+        for (input, _, q) in self.hub.queues(&self.key) {
+            // A send fails only once the consumer has stopped reading; nothing to do then.
+            let _ = q.send(Delivery::Data {
+                input,
+                vehicle: vehicle.to_string(),
+                payload: Payload::Value(msg.to_owned()),
+            });
+        }
+        Ok(())
+    }
+
+    fn end(&mut self, producer: &str) -> Result<(), BusError> {
+        for (input, consumer, q) in self.hub.queues(&self.key) {
+            let queued = q
+                .send(Delivery::End {
+                    input,
+                    producer: producer.to_string(),
+                })
+                .is_ok();
+            if queued {
+                let site = self.key.0.trim_end_matches('/');
+                self.hub
+                    .state()
+                    .receipts
+                    .insert((scoped(site, producer), scoped(site, &consumer)));
+                self.hub.changed();
+            }
+        }
+        Ok(())
+    }
+}
+
+struct MemoryReceipts {
+    hub: Hub,
+    site: String,
+    producer: String,
+    consumers: BTreeSet<String>,
+}
+
+impl Receipts for MemoryReceipts {
+    fn wait(self: Box<Self>, timeout: Duration) -> Vec<String> {
+        let producer = scoped(&self.site, &self.producer);
+        let missing = |st: &State| -> Vec<String> {
+            self.consumers
+                .iter()
+                .filter(|c| {
+                    !st.receipts
+                        .contains(&(producer.clone(), scoped(&self.site, c)))
+                })
+                .cloned()
+                .collect()
+        };
+        self.hub
+            .wait_for(Instant::now() + timeout, |st| missing(st).is_empty());
+        missing(&self.hub.state())
+    }
+}

@@ -1,0 +1,343 @@
+//! `touchdown bench`: each benchmark beside its reference, measured side by side in one run;
+//! medians over `--repeat` runs.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+use super::{BenchCommand, PipelineArgs, overrides};
+use touchdown::core::trajectory::split;
+use touchdown::offline::bench::{median, median_per_item, run_length};
+use touchdown::predict::gmr::model::GmrModel;
+
+pub fn execute(what: BenchCommand) -> Result<()> {
+    match what {
+        BenchCommand::Pipeline {
+            pipeline,
+            repeat,
+            out,
+            args,
+        } => bench_pipeline(&pipeline, repeat, &out, &args),
+        BenchCommand::Gan {
+            model,
+            data,
+            samples,
+            batch,
+            repeat,
+            python,
+        } => bench_gan(&model, &data, samples, &batch, repeat, python.as_deref()),
+        BenchCommand::Score {
+            model,
+            data,
+            batch,
+            repeat,
+        } => bench_score(&model, &data, &batch, repeat),
+        BenchCommand::Gmr {
+            model,
+            data,
+            batch,
+            repeat,
+            python,
+        } => bench_gmr(&model, &data, &batch, repeat, python.as_deref()),
+    }
+}
+
+fn bench_pipeline(pipeline: &Path, repeat: usize, out: &Path, args: &PipelineArgs) -> Result<()> {
+    if repeat == 0 {
+        bail!("--repeat must be >= 1");
+    }
+    let runs = touchdown::offline::bench::bench_pipeline(pipeline, &overrides(args), out, repeat)?;
+    println!("| run | positions | seconds | positions/s |\n|---|---|---|---|");
+    for (i, r) in runs.iter().enumerate() {
+        println!(
+            "| {} | {} | {:.3} | {:.0} |",
+            i + 1,
+            r.positions,
+            r.seconds,
+            r.positions_per_sec
+        );
+    }
+    let rates: Vec<f64> = runs.iter().map(|r| r.positions_per_sec).collect();
+    println!(
+        "\nmedian: {:.0} positions/s over {} runs",
+        median(&rates),
+        runs.len()
+    );
+    Ok(())
+}
+
+/// Runs a measuring script of tests/peers with `args`; its stdout is one JSON object.
+fn run_peer(python: &Path, script: &str, args: &[std::ffi::OsString]) -> Result<serde_json::Value> {
+    let script = touchdown::core::locate::find(&Path::new("tests/peers").join(script))
+        .map_err(|looked| anyhow::anyhow!("peer script not found (looked at {looked:?})"))?;
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(args)
+        .output()
+        .with_context(|| format!("running {}", script.display()))?;
+    if !out.status.success() {
+        bail!(
+            "{} failed: {}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    Ok(serde_json::from_slice(&out.stdout)?)
+}
+
+fn bench_gmr(
+    model_path: &Path,
+    data: &Path,
+    batches: &[usize],
+    repeat: usize,
+    python: Option<&Path>,
+) -> Result<()> {
+    let model = GmrModel::load(model_path)?;
+    let trajs = touchdown::formats::window_file::read_windows(data)?;
+    let obs: Vec<_> = trajs.iter().map(|t| split(t).0).collect();
+    if obs.is_empty() || repeat == 0 {
+        bail!("need windows and --repeat >= 1");
+    }
+    let mut rows = Vec::new();
+    for &b in batches {
+        if b == 0 {
+            bail!("batch sizes must be >= 1");
+        }
+        // Enough windows for a measurable run, cycling through the file.
+        let n = run_length(b);
+        let inputs: Vec<_> = (0..n).map(|i| obs[i % obs.len()]).collect();
+        let per_window = median_per_item(repeat, n, || {
+            if b == 1 {
+                for o in &inputs {
+                    std::hint::black_box(model.predict(o));
+                }
+            } else {
+                for chunk in inputs.chunks(b) {
+                    std::hint::black_box(model.predict_batch(chunk));
+                }
+            }
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        rows.push((b, per_window));
+    }
+    let batch_list: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
+    let args: Vec<std::ffi::OsString> = vec![
+        model_path.into(),
+        data.into(),
+        "--batch".into(),
+        batch_list.join(",").into(),
+        "--repeat".into(),
+        repeat.to_string().into(),
+    ];
+    let py = python
+        .map(|py| run_peer(py, "gmr_bench.py", &args))
+        .transpose()?;
+    println!(
+        "GMR predict, {} ({} components, {:?}), median of {repeat} runs, per window:\n",
+        model_path.display(),
+        model.file.components,
+        model.file.convention
+    );
+    println!("| batch | touchdown (Rust) | Python gmr 2.0.3 | ratio |\n|---|---|---|---|");
+    for (b, rust) in rows {
+        let p = py.as_ref().and_then(|v| v[b.to_string()].as_f64());
+        match p {
+            Some(p) => println!(
+                "| {b} | {:.2} µs | {:.2} µs | {:.0}x |",
+                rust * 1e6,
+                p * 1e6,
+                p / rust
+            ),
+            None => println!("| {b} | {:.2} µs | – | – |", rust * 1e6),
+        }
+    }
+    Ok(())
+}
+
+fn bench_gan(
+    dir: &Path,
+    data: &Path,
+    k: usize,
+    batches: &[usize],
+    repeat: usize,
+    python: Option<&Path>,
+) -> Result<()> {
+    let mut g = touchdown::predict::gan::Generator::open(dir, 1)?;
+    let trajs = touchdown::formats::window_file::read_windows(data)?;
+    let obs: Vec<_> = trajs.iter().map(|t| split(t).0).collect();
+    if obs.is_empty() || repeat == 0 || k == 0 || batches.contains(&0) {
+        bail!("need windows, --samples >= 1, --repeat >= 1 and batch sizes >= 1");
+    }
+    let mut rows = Vec::new();
+    for &b in batches {
+        let n = run_length(b);
+        let inputs: Vec<_> = (0..n).map(|i| obs[i % obs.len()]).collect();
+        let z: Vec<f32> = (0..n)
+            .flat_map(|i| {
+                touchdown::predict::gan::window_noise(
+                    0,
+                    "bench",
+                    i as u64,
+                    k,
+                    g.noise_dim,
+                    Default::default(),
+                )
+            })
+            .collect();
+        let per = k * g.noise_dim;
+        let per_window = median_per_item(repeat, n, || {
+            for (c, chunk) in inputs.chunks(b).enumerate() {
+                std::hint::black_box(g.predict(
+                    chunk,
+                    &z[c * b * per..(c * b + chunk.len()) * per],
+                    k,
+                )?);
+            }
+            Ok::<_, touchdown::predict::onnx::OnnxError>(())
+        })?;
+        rows.push((b, per_window));
+    }
+    let batch_list: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
+    let args: Vec<std::ffi::OsString> = vec![
+        dir.into(),
+        data.into(),
+        "--samples".into(),
+        k.to_string().into(),
+        "--batch".into(),
+        batch_list.join(",").into(),
+        "--repeat".into(),
+        repeat.to_string().into(),
+    ];
+    let py = python
+        .map(|py| run_peer(py, "gan_bench.py", &args))
+        .transpose()?;
+    let flops = g.flops()?;
+    println!(
+        "GAN, {} (K = {k} samples a window, one thread), median of {repeat} runs.\n",
+        dir.display()
+    );
+    println!(
+        "FLOPs (matrix products): encoder {:.3} M a window, decoder {:.3} M a sample; a window with K samples: {:.1} M encoded once (touchdown), {:.1} M as K full generator runs (naive), {:.2} M a sample naive.\n",
+        flops.encoder / 1e6,
+        flops.decoder / 1e6,
+        flops.split(k) / 1e6,
+        flops.naive(k) / 1e6,
+        (flops.encoder + flops.decoder) / 1e6,
+    );
+    let cols = [
+        ("ort_naive", "ORT Python, naive"),
+        ("ort_split", "ORT Python, encoder once"),
+        ("torch_naive", "PyTorch eager, naive"),
+        ("torch_split", "PyTorch eager, encoder once"),
+    ];
+    let mut head =
+        String::from("| batch (windows) | touchdown: µs a window | windows/s | GFLOP/s |");
+    let mut rule = String::from("|---|---|---|---|");
+    for (_, name) in cols {
+        head.push_str(&format!(" {name}: µs a window (ratio) |"));
+        rule.push_str("---|");
+    }
+    println!("{head}\n{rule}");
+    for (b, rust) in rows {
+        let mut line = format!(
+            "| {b} | {:.1} | {:.0} | {:.1} |",
+            rust * 1e6,
+            1.0 / rust,
+            flops.split(k) / rust / 1e9
+        );
+        for (key, _) in cols {
+            match py.as_ref().and_then(|v| v[key][b.to_string()].as_f64()) {
+                Some(p) => line.push_str(&format!(" {:.1} ({:.1}x) |", p * 1e6, p / rust)),
+                None => line.push_str(" – |"),
+            }
+        }
+        println!("{line}");
+    }
+    if let Some(why) = py.as_ref().and_then(|v| v["torch_skipped"].as_str()) {
+        println!("\nPyTorch skipped: {why}");
+    }
+    // The stage also draws each window's noise (not in the model timings above).
+    let mut noise = Vec::new();
+    for design in [
+        touchdown::core::sampling::Design::Antithetic,
+        touchdown::core::sampling::Design::Lhs,
+    ] {
+        // As the stage draws it: appended to one batch buffer.
+        let mut buf: Vec<f32> = Vec::with_capacity(1024 * k * g.noise_dim);
+        let per_window = median_per_item(repeat, 1024, || {
+            buf.clear();
+            for i in 0..1024u64 {
+                touchdown::predict::gan::window_noise_into(&mut buf, 0, "bench", i, k, g.noise_dim, design);
+            }
+            std::hint::black_box(&buf);
+            Ok::<_, std::convert::Infallible>(())
+        })?;
+        noise.push(format!("{design:?} {:.1} µs", per_window * 1e6));
+    }
+    println!(
+        "\nDrawing one window's noise ({k} x {}), median of {repeat} runs of 1024 windows: {}.",
+        g.noise_dim,
+        noise.join(", ")
+    );
+    if let Some(opt) = py.as_ref().and_then(|v| v["optimizer"].as_object()) {
+        println!(
+            "\nONNX Runtime's graph optimiser on decoder.onnx (Python, encoder once, batch 64, µs a window; touchdown's sessions use ONNX Runtime's default, all):\n"
+        );
+        println!("| level | nodes | µs a window | op types |\n|---|---|---|---|");
+        for (level, v) in opt {
+            let ops: Vec<String> = v["ops"]
+                .as_object()
+                .map(|o| o.iter().map(|(op, n)| format!("{op} {n}")).collect())
+                .unwrap_or_default();
+            println!(
+                "| {level} | {} | {:.1} | {} |",
+                v["nodes"],
+                v["seconds_per_window"].as_f64().unwrap_or(f64::NAN) * 1e6,
+                ops.join(", ")
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The score stage's model work: the discriminator on four trajectories a window (the stage
+/// scores gan, gmr, cv and the real future), in the stage's batches.
+fn bench_score(dir: &Path, data: &Path, batches: &[usize], repeat: usize) -> Result<()> {
+    let mut d = touchdown::predict::gan::Discriminator::open(dir)?;
+    let trajs = touchdown::formats::window_file::read_windows(data)?;
+    if trajs.is_empty() || repeat == 0 || batches.contains(&0) {
+        bail!("need windows, --repeat >= 1 and batch sizes >= 1");
+    }
+    // Four futures a window: the truth, constant velocity, and the two again (the cost depends
+    // only on how many trajectories there are).
+    let pairs: Vec<_> = trajs
+        .iter()
+        .map(|t| {
+            let (obs, fut) = split(t);
+            (obs, fut, touchdown::predict::cv::predict(&obs, 1))
+        })
+        .collect();
+    println!(
+        "Score stage model work, {} (4 trajectories a window, one thread), median of {repeat} runs:\n",
+        dir.display()
+    );
+    println!(
+        "| batch (windows) | trajectories a run | µs a window | windows/s |\n|---|---|---|---|"
+    );
+    for &b in batches {
+        let n = run_length(b);
+        let windows: Vec<_> = (0..n).map(|i| &pairs[i % pairs.len()]).collect();
+        let m = median_per_item(repeat, n, || {
+            for chunk in windows.chunks(b) {
+                let four = chunk
+                    .iter()
+                    .flat_map(|(o, f, c)| [(o, f), (o, c), (o, f), (o, c)])
+                    .collect::<Vec<_>>();
+                std::hint::black_box(d.score(four.into_iter())?);
+            }
+            Ok::<_, touchdown::predict::onnx::OnnxError>(())
+        })?;
+        println!("| {b} | {} | {:.1} | {:.0} |", 4 * b, m * 1e6, 1.0 / m);
+    }
+    Ok(())
+}

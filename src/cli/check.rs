@@ -1,0 +1,41 @@
+//! `touchdown check PIPELINE`: parses the file, checks the wiring and builds every component
+//! (without opening the bus or writing anything), so that everything `run` would refuse before
+//! start is listed, each problem as `file:line:col: message`.
+
+use std::path::Path;
+
+use anyhow::{Result, bail};
+
+use super::{PipelineArgs, load};
+
+pub fn execute(pipeline: &Path, args: &PipelineArgs) -> Result<()> {
+    let p = load(pipeline, args)?;
+    let problems = p.build_problems();
+    if !problems.is_empty() {
+        let lines: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+        bail!(
+            "{} problem(s) in pipeline:\n{}",
+            problems.len(),
+            lines.join("\n")
+        );
+    }
+    println!(
+        "{}: ok, site {:?}, {} components",
+        pipeline.display(),
+        p.site,
+        p.components.len()
+    );
+    for e in &p.components {
+        let ins: Vec<String> = e.inputs.iter().map(|t| t.to_string()).collect();
+        let out = e.output.as_ref().map(|t| t.to_string()).unwrap_or_default();
+        println!(
+            "  {:<12} {:<9} {:<10} [{}] -> {}",
+            e.id,
+            format!("{:?}", e.role).to_lowercase(),
+            e.type_name,
+            ins.join(", "),
+            out
+        );
+    }
+    Ok(())
+}

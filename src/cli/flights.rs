@@ -1,0 +1,67 @@
+//! `touchdown flights`: flight-log utilities (extract, list) and simulated window files.
+
+use anyhow::{Result, bail};
+
+use super::FlightsCommand;
+
+pub fn execute(what: FlightsCommand) -> Result<()> {
+    match what {
+        FlightsCommand::Extract {
+            inputs,
+            flights,
+            output,
+        } => {
+            let mut all = Vec::new();
+            for input in &inputs {
+                all.extend(touchdown::formats::flight_log::read_flights(input, &[])?.flights);
+            }
+            let mut picked = Vec::new();
+            for id in &flights {
+                match all.iter().find(|f| &f.id == id) {
+                    Some(f) => picked.push(f.clone()),
+                    None => bail!("no flight {id:?} in {inputs:?}"),
+                }
+            }
+            touchdown::formats::flight_log::write_flights_parquet(&output, &picked)?;
+            let rows: usize = picked.iter().map(|f| f.samples.len()).sum();
+            println!(
+                "wrote {} flights, {rows} rows to {}",
+                picked.len(),
+                output.display()
+            );
+            Ok(())
+        }
+        FlightsCommand::Simulate {
+            kind,
+            count,
+            seed,
+            output,
+        } => {
+            let trajs = touchdown::predict::simulator::windows(kind, count, seed);
+            touchdown::formats::window_file::write_windows(&output, &trajs)?;
+            println!("{}: {} trajectories", output.display(), trajs.len());
+            Ok(())
+        }
+        FlightsCommand::List { input } => {
+            let f = touchdown::formats::flight_log::read_flights(&input, &[])?;
+            println!("flight_id,rows,t_first,t_last");
+            for fl in &f.flights {
+                let (a, b) = (
+                    fl.samples.first().map(|s| s.0),
+                    fl.samples.last().map(|s| s.0),
+                );
+                println!(
+                    "{},{},{:.3},{:.3}",
+                    fl.id,
+                    fl.samples.len(),
+                    a.unwrap_or(f64::NAN),
+                    b.unwrap_or(f64::NAN)
+                );
+            }
+            if !f.dropped.is_empty() {
+                eprintln!("dropped rows: {:?}", f.dropped);
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,117 @@
+//! Runs one built component over the in-memory bus, as the runtime would over zenoh: what the
+//! component unit tests use (`in -> component -> out`, with its counters).
+
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+use super::{Component, ComponentError, Counters, Io};
+use crate::bus::memory::Hub;
+use crate::bus::{Bus, BusError, Delivery, Topic};
+use crate::core::msg::{AnyMessage, Outgoing};
+
+/// The producer id the harness feeds every input as.
+pub const FEEDER: &str = "feeder";
+
+/// What a component did: its output in order, and its counters.
+#[derive(Debug)]
+pub struct Driven {
+    pub output: Vec<(String, AnyMessage)>,
+    pub counters: Counters,
+    pub result: Result<(), ComponentError>,
+}
+
+impl Driven {
+    /// The output messages of type `M`, in order.
+    pub fn messages<M: crate::core::msg::Data>(&self) -> Vec<M> {
+        self.output
+            .iter()
+            .filter_map(|(_, m)| M::from_any(m.clone()).ok())
+            .collect()
+    }
+}
+
+fn outgoing(m: &AnyMessage) -> Outgoing<'_> {
+    match m {
+        AnyMessage::Position(p) => Outgoing::Position(p),
+        AnyMessage::Window(w) => Outgoing::Window(w),
+        AnyMessage::Prediction(p) => Outgoing::Prediction(p),
+        AnyMessage::Score(s) => Outgoing::Score(s),
+    }
+}
+
+/// Runs `component` (id `id`, site `site`) with `inputs` (each topic with the messages fed on it,
+/// by vehicle, in order) and `output`, until it ends: the feeder ends every input after its
+/// messages. `queue` is the component's input queue, as `bus.queue` sets it.
+pub fn drive(
+    component: Box<dyn Component>,
+    site: &str,
+    inputs: &[(Topic, Vec<(String, AnyMessage)>)],
+    output: Option<&Topic>,
+    queue: usize,
+) -> Result<Driven, BusError> {
+    let hub = Hub::new();
+    let bus = hub.bus(site);
+    let id = "under-test";
+    // The output's consumer: unbounded, so the component never waits on the harness.
+    let (out_tx, out_rx) = flume::unbounded();
+    let _collector = match output {
+        Some(t) => Some(bus.subscribe(t, "collector", 0, out_tx)?),
+        None => None,
+    };
+    let (tx, rx) = flume::bounded(queue);
+    let mut subs = Vec::new();
+    let mut wiring = Vec::new();
+    for (i, (t, _)) in inputs.iter().enumerate() {
+        subs.push(bus.subscribe(t, id, i, tx.clone())?);
+        wiring.push((t.clone(), BTreeSet::from([FEEDER.to_string()])));
+    }
+    drop(tx);
+    let publisher = output.map(|t| bus.publisher(t)).transpose()?;
+    let (stop_tx, stop_rx) = flume::bounded::<()>(1);
+    let mut io = Io::new(id, site, rx, stop_rx, wiring, publisher);
+    let (result, counters) = std::thread::scope(|s| {
+        let runner = s.spawn(move || {
+            let mut result = component.run(&mut io);
+            if let Err(e) = io.finish() {
+                result = result.and(Err(e.into()));
+            }
+            (result, io.counters().clone())
+        });
+        // Fed from this thread while the component reads: a small queue makes the feeder wait.
+        for (t, msgs) in inputs {
+            let mut p = bus.publisher(t)?;
+            for (vehicle, m) in msgs {
+                p.put(vehicle, outgoing(m))?;
+            }
+            p.end(FEEDER)?;
+        }
+        let got = runner.join().unwrap_or_else(|_| {
+            (
+                Err(ComponentError::Panicked),
+                Counters::default(),
+            )
+        });
+        Ok::<_, BusError>(got)
+    })?;
+    drop(stop_tx);
+    drop(subs);
+    let mut out = Vec::new();
+    // Everything the component published is queued before its end of stream.
+    while let Ok(d) = out_rx.recv_timeout(Duration::from_secs(30)) {
+        match d {
+            Delivery::Data {
+                vehicle, payload, ..
+            } => {
+                if let crate::bus::Payload::Value(m) = payload {
+                    out.push((vehicle, m));
+                }
+            }
+            Delivery::End { .. } => break,
+        }
+    }
+    Ok(Driven {
+        output: out,
+        counters,
+        result,
+    })
+}

@@ -1,0 +1,274 @@
+//! A component's view of the bus: its input queue, its output, its stop signal and counters.
+//! The same for every backend: the runtime (or a test) wires it to one.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Display;
+use std::time::Instant;
+
+use tracing::{trace, warn};
+
+use crate::bus::{BusError, Delivery, Payload, Publish, Topic};
+use crate::core::msg::Data;
+
+/// One message addressed to a vehicle, as a component receives it.
+#[derive(Debug)]
+pub struct Incoming {
+    /// Index of the input (in the order of the pipeline file) it came on.
+    pub input: usize,
+    pub vehicle: String,
+    pub payload: Payload,
+}
+
+/// Result of waiting with a deadline.
+#[derive(Debug)]
+pub enum Recv {
+    Msg(Incoming),
+    Timeout,
+    End,
+}
+
+/// Counts of what a component did, reported when it ends.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Counters {
+    pub received: u64,
+    pub sent: u64,
+    /// Dropped messages by reason, e.g. `out_of_order`.
+    pub dropped: BTreeMap<String, u64>,
+}
+
+struct Input {
+    topic: Topic,
+    /// Producers of this topic that have not yet ended.
+    pending: BTreeSet<String>,
+}
+
+pub struct Io {
+    id: String,
+    site: String,
+    rx: flume::Receiver<Delivery>,
+    stop: flume::Receiver<()>,
+    stopping: bool,
+    warned_pending: bool,
+    inputs: Vec<Input>,
+    output: Option<Box<dyn Publish>>,
+    counters: Counters,
+}
+
+impl Io {
+    /// A component's view: its queue `rx` (fed by its subscriptions), a stop channel (dropping
+    /// its sender is the stop), each input's topic with the producers expected on it, and the
+    /// output.
+    pub fn new(
+        id: &str,
+        site: &str,
+        rx: flume::Receiver<Delivery>,
+        stop: flume::Receiver<()>,
+        inputs: Vec<(Topic, BTreeSet<String>)>,
+        output: Option<Box<dyn Publish>>,
+    ) -> Self {
+        Self {
+            id: id.to_string(),
+            site: site.to_string(),
+            rx,
+            stop,
+            stopping: false,
+            warned_pending: false,
+            inputs: inputs
+                .into_iter()
+                .map(|(topic, pending)| Input { topic, pending })
+                .collect(),
+            output,
+            counters: Counters::default(),
+        }
+    }
+
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    pub fn site(&self) -> &str {
+        &self.site
+    }
+
+    pub fn input_topic(&self, input: usize) -> Option<&Topic> {
+        self.inputs.get(input).map(|i| &i.topic)
+    }
+
+    /// Has a stop been requested (SIGTERM, or the run is ending)?
+    pub fn stop_requested(&mut self) -> bool {
+        if !self.stopping && matches!(self.stop.try_recv(), Err(flume::TryRecvError::Disconnected))
+        {
+            self.stopping = true;
+        }
+        self.stopping
+    }
+
+    /// Sleeps until `deadline`; `false` if a stop came first.
+    pub fn sleep_until(&mut self, deadline: Instant) -> bool {
+        if self.stop_requested() {
+            return false;
+        }
+        match self.stop.recv_deadline(deadline) {
+            Err(flume::RecvTimeoutError::Timeout) => true,
+            _ => {
+                self.stopping = true;
+                false
+            }
+        }
+    }
+
+    /// Next message; `None` once every input has ended, or after a stop once the queue is drained.
+    pub fn recv(&mut self) -> Option<Incoming> {
+        loop {
+            match self.recv_deadline(None) {
+                Recv::Msg(m) => return Some(m),
+                Recv::End => return None,
+                Recv::Timeout => {}
+            }
+        }
+    }
+
+    /// Like [`Io::recv`], but gives up at `deadline`.
+    pub fn recv_until(&mut self, deadline: Instant) -> Recv {
+        self.recv_deadline(Some(deadline))
+    }
+
+    fn all_ended(&self) -> bool {
+        self.inputs.iter().all(|i| i.pending.is_empty())
+    }
+
+    fn recv_deadline(&mut self, deadline: Option<Instant>) -> Recv {
+        loop {
+            if self.all_ended() {
+                return Recv::End;
+            }
+            let got = if self.stop_requested() {
+                // Stopping: hand over what is already queued (accepted data is never lost), then end.
+                match self.rx.try_recv() {
+                    Ok(d) => Some(d),
+                    Err(_) => {
+                        self.warn_pending();
+                        return Recv::End;
+                    }
+                }
+            } else {
+                enum Ev {
+                    Data(Option<Delivery>),
+                    Stop,
+                }
+                let sel = flume::Selector::new()
+                    .recv(&self.rx, |r| Ev::Data(r.ok()))
+                    .recv(&self.stop, |_| Ev::Stop);
+                let ev = match deadline {
+                    Some(d) => match sel.wait_deadline(d) {
+                        Ok(ev) => ev,
+                        Err(_) => return Recv::Timeout,
+                    },
+                    None => sel.wait(),
+                };
+                match ev {
+                    Ev::Data(d) => d,
+                    Ev::Stop => {
+                        self.stopping = true;
+                        continue;
+                    }
+                }
+            };
+            let Some(d) = got else { return Recv::End };
+            if let Some(m) = self.accept(d) {
+                return Recv::Msg(m);
+            }
+        }
+    }
+
+    /// Ending on a stop with inputs still open: names the producers whose end of stream never
+    /// came, once (what an operator needs when a stage had to be stopped by hand).
+    fn warn_pending(&mut self) {
+        if self.warned_pending || self.all_ended() {
+            return;
+        }
+        self.warned_pending = true;
+        for i in &self.inputs {
+            if !i.pending.is_empty() {
+                warn!(topic = %i.topic, producers = ?i.pending, received = self.counters.received, "stopped before end of stream from");
+            }
+        }
+    }
+
+    /// Sorts a delivery into data (returned) or end of stream (recorded).
+    fn accept(&mut self, d: Delivery) -> Option<Incoming> {
+        match d {
+            Delivery::Data {
+                input,
+                vehicle,
+                payload,
+            } => {
+                self.inputs.get(input)?;
+                self.counters.received += 1;
+                trace!(input, %vehicle, "received");
+                Some(Incoming {
+                    input,
+                    vehicle,
+                    payload,
+                })
+            }
+            Delivery::End { input, producer } => {
+                let input = self.inputs.get_mut(input)?;
+                if input.pending.remove(&producer) {
+                    tracing::debug!(topic = %input.topic, %producer, "end of stream");
+                } else {
+                    warn!(topic = %input.topic, %producer, "end of stream from an unexpected producer, ignored")
+                }
+                None
+            }
+        }
+    }
+
+    /// Publishes `msg` about `vehicle` on this component's output.
+    pub fn publish<M: Data>(&mut self, vehicle: &str, msg: &M) -> Result<(), BusError> {
+        if let Some(out) = self.output.as_mut() {
+            out.put(vehicle, msg.outgoing())?;
+            self.counters.sent += 1;
+        }
+        Ok(())
+    }
+
+    /// Decodes a payload; one that does not decode is counted and logged as `malformed`.
+    pub fn decode<M: Data>(&mut self, payload: Payload) -> Option<M> {
+        match payload.decode::<M>() {
+            Ok(m) => Some(m),
+            Err(e) => {
+                self.drop_msg("malformed", e);
+                None
+            }
+        }
+    }
+
+    /// Counts and logs a dropped message. Logs the first few of each reason, then every 1000th.
+    pub fn drop_msg(&mut self, reason: &str, detail: impl Display) {
+        let n = self.counters.dropped.entry(reason.to_string()).or_insert(0);
+        *n += 1;
+        if *n <= 5 || *n % 1000 == 0 {
+            warn!(reason, count = *n, "dropped: {detail}");
+        }
+    }
+
+    /// Adds `n` drops of `reason` counted before the component started (e.g. while loading a file).
+    pub fn add_drops(&mut self, reason: &str, n: u64) {
+        if n > 0 {
+            *self.counters.dropped.entry(reason.to_string()).or_insert(0) += n;
+        }
+    }
+
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// Publishes end of stream on the output. Called by the runtime when `run` returns.
+    pub fn finish(&mut self) -> Result<(), BusError> {
+        match &mut self.output {
+            Some(out) => out.end(&self.id),
+            None => Ok(()),
+        }
+    }
+}

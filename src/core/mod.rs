@@ -1,0 +1,8 @@
+//! The bottom layer: what everything else speaks in.
+
+pub mod locate;
+pub mod msg;
+pub mod resample;
+pub mod sampling;
+pub mod stats;
+pub mod trajectory;

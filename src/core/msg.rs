@@ -1,0 +1,444 @@
+//! Message types carried between stages, defined once.
+//!
+//! On the bus every message is UTF-8 JSON, one object per zenoh sample, described by a
+//! versioned JSON Schema under `schemas/wire/` (for example `prediction.v1.schema.json`).
+//! The zenoh encoding of each sample is `application/json;<schema id>`, so a subscriber in any
+//! language learns which schema decodes it. Times are integer nanoseconds: `t_ns` is the
+//! vehicle's own clock, `*_ns` stamps named after an event are the host's wall clock (Unix epoch).
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Number of observed points in a window, and of predicted points in a prediction.
+pub const HORIZON: usize = 10;
+
+/// A 3-D point, `[x, y, z]`, in the frame named by the message.
+pub type Point = [f64; 3];
+
+/// Errors from naming and decoding messages.
+#[derive(Debug, Error, PartialEq)]
+pub enum MsgError {
+    /// An id (vehicle, site, model, component) that cannot be used as one zenoh key chunk.
+    #[error("invalid {what} id {id:?}: {why}")]
+    InvalidId {
+        what: &'static str,
+        id: String,
+        why: String,
+    },
+    /// A payload that is not valid JSON of the expected type.
+    #[error("malformed {schema} payload: {why}")]
+    Malformed { schema: &'static str, why: String },
+}
+
+/// Checks that `id` is usable as a single key chunk: non-empty, at most 64 bytes of ASCII
+/// letters, digits, `-`, `_` or `.`, so it can never contain zenoh's `/`, `*`, `$`, `?`, `#`, `@`.
+pub fn validate_id(what: &'static str, id: &str) -> Result<(), MsgError> {
+    let bad = |why: String| MsgError::InvalidId {
+        what,
+        id: id.to_string(),
+        why,
+    };
+    if id.is_empty() {
+        return Err(bad("empty".into()));
+    }
+    if id.len() > 64 {
+        return Err(bad(format!("{} bytes, at most 64", id.len())));
+    }
+    if let Some(c) = id
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')))
+    {
+        return Err(bad(format!(
+            "character {c:?} not allowed (use A-Z a-z 0-9 - _ .)"
+        )));
+    }
+    if id.starts_with('.') {
+        return Err(bad("must not start with '.'".into()));
+    }
+    Ok(())
+}
+
+/// A message type with a wire schema.
+pub trait Message: Serialize + for<'de> Deserialize<'de> {
+    /// Schema id, also the file stem under `schemas/wire/`, e.g. `touchdown.position.v1`.
+    const SCHEMA: &'static str;
+
+    /// Encodes as the wire JSON.
+    fn encode(&self) -> Vec<u8> {
+        // Serialising these plain structs cannot fail (no maps with non-string keys).
+        serde_json::to_vec(self).unwrap_or_default()
+    }
+
+    /// Decodes wire JSON, naming the schema in the error.
+    fn decode(bytes: &[u8]) -> Result<Self, MsgError> {
+        serde_json::from_slice(bytes).map_err(|e| MsgError::Malformed {
+            schema: Self::SCHEMA,
+            why: e.to_string(),
+        })
+    }
+}
+
+/// One position fix of one vehicle, as a source delivered it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Position {
+    pub site: String,
+    pub vehicle: String,
+    /// Id of the source component that produced it.
+    pub source: String,
+    /// Coordinate frame, e.g. `site-enu` (x east, y north, z up, metres, origin at the pad).
+    pub frame: String,
+    /// Vehicle (or log) time, ns.
+    pub t_ns: i64,
+    /// Host wall-clock time when the source received it, ns since the Unix epoch.
+    pub recv_ns: i64,
+    /// Per (source, vehicle) sequence number, from 0.
+    pub seq: u64,
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+impl Message for Position {
+    const SCHEMA: &'static str = "touchdown.position.v1";
+}
+
+impl Position {
+    pub fn point(&self) -> Point {
+        [self.x, self.y, self.z]
+    }
+}
+
+/// The last [`HORIZON`] points of a vehicle's track, resampled at a fixed step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Window {
+    pub site: String,
+    pub vehicle: String,
+    pub frame: String,
+    /// Resampling step, seconds.
+    pub dt: f64,
+    /// Largest gap between samples the resampler bridged, seconds (a longer one reset the track).
+    pub max_gap: f64,
+    /// Oldest first; `points[9]` is at `t_last_ns`, `points[i]` at `t_last_ns - (9 - i) * dt`.
+    pub points: [Point; HORIZON],
+    /// Vehicle time of the last point, ns (a multiple of dt).
+    pub t_last_ns: i64,
+    /// Per-vehicle window number, from 0, as emitted by the window stage.
+    pub seq: u64,
+    /// Host wall-clock time when the window was emitted, ns.
+    pub created_ns: i64,
+}
+
+impl Message for Window {
+    const SCHEMA: &'static str = "touchdown.window.v1";
+}
+
+/// A model's prediction of the next [`HORIZON`] points after a window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Prediction {
+    pub site: String,
+    pub vehicle: String,
+    pub frame: String,
+    /// Model name (the key chunk after `prediction/`), e.g. `cv`.
+    pub model: String,
+    pub model_version: String,
+    /// `seq` of the window it answers.
+    pub window_seq: u64,
+    /// `t_last_ns` of that window; `points[k]` is at `t_last_ns + (k + 1) * dt`.
+    pub t_last_ns: i64,
+    pub dt: f64,
+    /// Point prediction (mean), nearest first.
+    pub points: [Point; HORIZON],
+    /// Optional samples of the predictive distribution, each [`HORIZON`] points.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples: Option<Vec<[Point; HORIZON]>>,
+    /// Optional per-point 3x3 covariance, row-major.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cov: Option<Vec<[f64; 9]>>,
+    /// Wall-clock time the window was emitted, ns (copied from the window).
+    pub window_created_ns: i64,
+    /// Wall-clock time the prediction was made, ns.
+    pub predicted_ns: i64,
+}
+
+impl Message for Prediction {
+    const SCHEMA: &'static str = "touchdown.prediction.v1";
+}
+
+/// The discriminator's score of one trajectory: a window's observed points followed by a model's
+/// prediction, or by what really happened (`model = "truth"`). A logit: real scores high.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Score {
+    pub site: String,
+    pub vehicle: String,
+    /// Whose continuation was scored: a model name, or `truth`.
+    pub model: String,
+    /// Version of the discriminator.
+    pub scorer: String,
+    pub window_seq: u64,
+    pub t_last_ns: i64,
+    pub score: f64,
+    pub window_created_ns: i64,
+    pub scored_ns: i64,
+}
+
+impl Message for Score {
+    const SCHEMA: &'static str = "touchdown.score.v1";
+}
+
+/// End of stream from one producer on one topic, published on the topic's root key.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EndOfStream {
+    /// Component id of the producer that has finished.
+    pub producer: String,
+}
+
+impl Message for EndOfStream {
+    const SCHEMA: &'static str = "touchdown.eos.v1";
+}
+
+/// A producer's start-up probe, published on its topic's root until every consumer has answered
+/// it on [`crate::bus::topic::ready_key`]: an answer proves the data route from producer to
+/// consumer, which a liveliness token only suggests. Told apart from end of stream by its
+/// encoding, and by its field: a subscriber that ignores encodings and reads every root-key
+/// payload as end of stream rejects it as malformed instead of ending the input.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Probe {
+    /// Component id of the producer that is starting.
+    pub probe_from: String,
+}
+
+impl Message for Probe {
+    const SCHEMA: &'static str = "touchdown.probe.v1";
+}
+
+/// Host wall-clock time, ns since the Unix epoch.
+pub fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+/// A data message of any kind, owned: what a backend without an encoding hands over.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnyMessage {
+    Position(Position),
+    Window(Window),
+    Prediction(Prediction),
+    Score(Score),
+}
+
+/// A data message of any kind, borrowed: what a component publishes.
+#[derive(Debug, Clone, Copy)]
+pub enum Outgoing<'a> {
+    Position(&'a Position),
+    Window(&'a Window),
+    Prediction(&'a Prediction),
+    Score(&'a Score),
+}
+
+impl AnyMessage {
+    pub fn schema(&self) -> &'static str {
+        match self {
+            AnyMessage::Position(_) => Position::SCHEMA,
+            AnyMessage::Window(_) => Window::SCHEMA,
+            AnyMessage::Prediction(_) => Prediction::SCHEMA,
+            AnyMessage::Score(_) => Score::SCHEMA,
+        }
+    }
+}
+
+impl Outgoing<'_> {
+    pub fn schema(&self) -> &'static str {
+        match self {
+            Outgoing::Position(_) => Position::SCHEMA,
+            Outgoing::Window(_) => Window::SCHEMA,
+            Outgoing::Prediction(_) => Prediction::SCHEMA,
+            Outgoing::Score(_) => Score::SCHEMA,
+        }
+    }
+
+    /// The wire JSON.
+    pub fn encode(&self) -> Vec<u8> {
+        match self {
+            Outgoing::Position(m) => m.encode(),
+            Outgoing::Window(m) => m.encode(),
+            Outgoing::Prediction(m) => m.encode(),
+            Outgoing::Score(m) => m.encode(),
+        }
+    }
+
+    pub fn to_owned(&self) -> AnyMessage {
+        match self {
+            Outgoing::Position(m) => AnyMessage::Position((*m).clone()),
+            Outgoing::Window(m) => AnyMessage::Window((*m).clone()),
+            Outgoing::Prediction(m) => AnyMessage::Prediction((*m).clone()),
+            Outgoing::Score(m) => AnyMessage::Score((*m).clone()),
+        }
+    }
+}
+
+/// The four data messages (not the control ones): what components send and receive.
+pub trait Data: Message + Clone {
+    fn outgoing(&self) -> Outgoing<'_>;
+    /// The message if `m` is one of this type, else `m` back.
+    fn from_any(m: AnyMessage) -> Result<Self, AnyMessage>;
+}
+
+macro_rules! data {
+    ($t:ident) => {
+        impl Data for $t {
+            fn outgoing(&self) -> Outgoing<'_> {
+                Outgoing::$t(self)
+            }
+            fn from_any(m: AnyMessage) -> Result<Self, AnyMessage> {
+                match m {
+                    AnyMessage::$t(v) => Ok(v),
+                    other => Err(other),
+                }
+            }
+        }
+    };
+}
+data!(Position);
+data!(Window);
+data!(Prediction);
+data!(Score);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_reject_key_expression_characters() {
+        for bad in ["", "a/b", "a*", "$x", "a b", "a?b", "a#b", "@x", ".hidden"] {
+            assert!(validate_id("vehicle", bad).is_err(), "{bad:?} accepted");
+        }
+        for good in ["automatic_2", "uas-7", "T.1"] {
+            validate_id("vehicle", good).unwrap();
+        }
+        let e = validate_id("vehicle", "a/b").unwrap_err().to_string();
+        assert!(e.contains("'/'") && e.contains("a/b"), "{e}");
+    }
+
+    /// The fields a message serialises to are those its wire schema lists.
+    fn check_schema<M: Message>(m: &M) {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(format!("schemas/wire/{}.schema.json", M::SCHEMA));
+        let schema: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(schema["$id"], M::SCHEMA);
+        let props: std::collections::BTreeSet<&str> = schema["properties"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(|k| k.as_str())
+            .collect();
+        let required: std::collections::BTreeSet<&str> = schema["required"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap())
+            .collect();
+        let v = serde_json::to_value(m).unwrap();
+        let have: std::collections::BTreeSet<&str> =
+            v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        assert!(
+            have.is_subset(&props),
+            "{}: fields {have:?} not all in {props:?}",
+            M::SCHEMA
+        );
+        assert!(
+            required.is_subset(&have),
+            "{}: required {required:?} not all in {have:?}",
+            M::SCHEMA
+        );
+    }
+
+    #[test]
+    fn wire_schemas_describe_the_messages() {
+        let w = Window {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "f".into(),
+            dt: 0.1,
+            max_gap: 0.5,
+            points: [[0.0; 3]; HORIZON],
+            t_last_ns: 0,
+            seq: 0,
+            created_ns: 0,
+        };
+        check_schema(&w);
+        let p = Prediction {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "f".into(),
+            model: "cv".into(),
+            model_version: "1".into(),
+            window_seq: 0,
+            t_last_ns: 0,
+            dt: 0.1,
+            points: [[0.0; 3]; HORIZON],
+            samples: Some(vec![[[0.0; 3]; HORIZON]]),
+            cov: Some(vec![[0.0; 9]; HORIZON]),
+            window_created_ns: 0,
+            predicted_ns: 0,
+        };
+        check_schema(&p);
+        check_schema(&Prediction {
+            samples: None,
+            cov: None,
+            ..p
+        });
+        check_schema(&EndOfStream {
+            producer: "x".into(),
+        });
+        check_schema(&Probe {
+            probe_from: "x".into(),
+        });
+    }
+
+    /// Both go to a topic's root key: a reader that decodes every root payload as end of stream
+    /// (an older build, a client ignoring encodings) must not take a probe for one.
+    #[test]
+    fn a_probe_never_decodes_as_end_of_stream() {
+        let probe = Probe {
+            probe_from: "window".into(),
+        };
+        assert_eq!(Probe::decode(&probe.encode()).unwrap(), probe);
+        assert!(EndOfStream::decode(&probe.encode()).is_err());
+        let eos = EndOfStream {
+            producer: "window".into(),
+        };
+        assert!(Probe::decode(&eos.encode()).is_err());
+    }
+
+    #[test]
+    fn position_round_trips_and_rejects_unknown_fields() {
+        let p = Position {
+            site: "s".into(),
+            vehicle: "v".into(),
+            source: "src".into(),
+            frame: "site-enu".into(),
+            t_ns: 1,
+            recv_ns: 2,
+            seq: 3,
+            x: 0.1,
+            y: -1e-300,
+            z: 12345.678901234567,
+        };
+        check_schema(&p);
+        let back = Position::decode(&p.encode()).unwrap();
+        assert_eq!(back, p);
+        let err = Position::decode(br#"{"site":"s"}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("touchdown.position.v1"), "{err}");
+    }
+}

@@ -1,0 +1,686 @@
+//! The Parquet tables: one per message kind, their Arrow schemas and row conversions.
+//!
+//! | table | rows | schema file |
+//! |---|---|---|
+//! | `position` | every position a source published | `schemas/parquet/position.v1.json` |
+//! | `window` | every window | `schemas/parquet/window.v1.json` |
+//! | `prediction` | every prediction of every model | `schemas/parquet/prediction.v1.json` |
+//! | `score` | every discriminator score | `schemas/parquet/score.v1.json` |
+//!
+//! Point lists are `fixed_size_list<double>[10]` columns `x`, `y`, `z` (oldest/nearest first).
+//! The schema files are checked against these definitions by a test.
+
+use std::sync::Arc;
+
+use arrow_array::builder::{FixedSizeListBuilder, Float64Builder, ListBuilder};
+use arrow_array::{
+    Array, ArrayRef, FixedSizeListArray, Float64Array, Int64Array, ListArray, RecordBatch,
+    StringArray, UInt64Array,
+};
+use arrow_schema::{ArrowError, DataType, Field, Schema, SchemaRef};
+
+use super::flight_log::{f64_col, string_col};
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use thiserror::Error;
+
+use crate::core::msg::{HORIZON, Point, Position, Prediction, Score, Window};
+
+/// A message kind stored as a Parquet table.
+pub trait Row: Sized + Send + 'static {
+    /// Table (directory) name.
+    const TABLE: &'static str;
+    fn schema() -> SchemaRef;
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError>;
+    fn from_batch(batch: &RecordBatch) -> Result<Vec<Self>, String>;
+    /// Host wall-clock time of the row, ns: decides its `date=` partition.
+    fn wall_ns(&self) -> i64;
+}
+
+fn utf8(name: &str) -> Field {
+    Field::new(name, DataType::Utf8, false)
+}
+fn i64f(name: &str) -> Field {
+    Field::new(name, DataType::Int64, false)
+}
+fn u64f(name: &str) -> Field {
+    Field::new(name, DataType::UInt64, false)
+}
+fn f64f(name: &str) -> Field {
+    Field::new(name, DataType::Float64, false)
+}
+fn points_field(name: &str) -> Field {
+    Field::new(
+        name,
+        DataType::FixedSizeList(
+            Arc::new(Field::new("item", DataType::Float64, false)),
+            HORIZON as i32,
+        ),
+        false,
+    )
+}
+fn list_field(name: &str) -> Field {
+    Field::new(
+        name,
+        DataType::List(Arc::new(Field::new("item", DataType::Float64, false))),
+        true,
+    )
+}
+
+fn strings<'a>(it: impl Iterator<Item = &'a str>) -> ArrayRef {
+    Arc::new(StringArray::from_iter_values(it))
+}
+fn i64s(it: impl Iterator<Item = i64>) -> ArrayRef {
+    Arc::new(Int64Array::from_iter_values(it))
+}
+fn u64s(it: impl Iterator<Item = u64>) -> ArrayRef {
+    Arc::new(UInt64Array::from_iter_values(it))
+}
+fn f64s(it: impl Iterator<Item = f64>) -> ArrayRef {
+    Arc::new(Float64Array::from_iter_values(it))
+}
+
+/// One of x (0), y (1), z (2) of every row's 10 points, as a fixed-size-list column.
+fn points_col<'a>(rows: impl Iterator<Item = &'a [Point; HORIZON]>, axis: usize) -> ArrayRef {
+    let mut b = FixedSizeListBuilder::new(Float64Builder::new(), HORIZON as i32)
+        .with_field(Arc::new(Field::new("item", DataType::Float64, false)));
+    for pts in rows {
+        for p in pts {
+            b.values().append_value(p[axis]);
+        }
+        b.append(true);
+    }
+    Arc::new(b.finish())
+}
+
+fn read_points(batch: &RecordBatch) -> Result<Vec<[Point; HORIZON]>, String> {
+    let mut cols = Vec::new();
+    for name in ["x", "y", "z"] {
+        let a = batch
+            .column_by_name(name)
+            .and_then(|c| c.as_any().downcast_ref::<FixedSizeListArray>())
+            .ok_or_else(|| format!("column {name:?} is not fixed_size_list<double>[10]"))?;
+        if a.value_length() != HORIZON as i32 {
+            return Err(format!("column {name:?} has lists of {}", a.value_length()));
+        }
+        let v = a
+            .values()
+            .as_any()
+            .downcast_ref::<Float64Array>()
+            .ok_or_else(|| format!("column {name:?} items are not double"))?
+            .clone();
+        cols.push(v);
+    }
+    Ok((0..batch.num_rows())
+        .map(|i| std::array::from_fn(|k| std::array::from_fn(|a| cols[a].value(i * HORIZON + k))))
+        .collect())
+}
+
+fn i64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b Int64Array, String> {
+    batch
+        .column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<Int64Array>())
+        .ok_or_else(|| format!("column {name:?} missing or not int64"))
+}
+fn u64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b UInt64Array, String> {
+    batch
+        .column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<UInt64Array>())
+        .ok_or_else(|| format!("column {name:?} missing or not uint64"))
+}
+
+impl Row for Position {
+    const TABLE: &'static str = "position";
+
+    fn schema() -> SchemaRef {
+        Arc::new(Schema::new(vec![
+            utf8("site"),
+            utf8("vehicle"),
+            utf8("source"),
+            utf8("frame"),
+            i64f("t_ns"),
+            i64f("recv_ns"),
+            u64f("seq"),
+            f64f("x"),
+            f64f("y"),
+            f64f("z"),
+        ]))
+    }
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError> {
+        RecordBatch::try_new(
+            Self::schema(),
+            vec![
+                strings(rows.iter().map(|r| r.site.as_str())),
+                strings(rows.iter().map(|r| r.vehicle.as_str())),
+                strings(rows.iter().map(|r| r.source.as_str())),
+                strings(rows.iter().map(|r| r.frame.as_str())),
+                i64s(rows.iter().map(|r| r.t_ns)),
+                i64s(rows.iter().map(|r| r.recv_ns)),
+                u64s(rows.iter().map(|r| r.seq)),
+                f64s(rows.iter().map(|r| r.x)),
+                f64s(rows.iter().map(|r| r.y)),
+                f64s(rows.iter().map(|r| r.z)),
+            ],
+        )
+    }
+
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+        let (site, vehicle, source, frame) = (
+            string_col(b, "site")?,
+            string_col(b, "vehicle")?,
+            string_col(b, "source")?,
+            string_col(b, "frame")?,
+        );
+        let (t, recv, seq) = (
+            i64_col(b, "t_ns")?,
+            i64_col(b, "recv_ns")?,
+            u64_col(b, "seq")?,
+        );
+        let (x, y, z) = (f64_col(b, "x")?, f64_col(b, "y")?, f64_col(b, "z")?);
+        Ok((0..b.num_rows())
+            .map(|i| Position {
+                site: site.value(i).to_string(),
+                vehicle: vehicle.value(i).to_string(),
+                source: source.value(i).to_string(),
+                frame: frame.value(i).to_string(),
+                t_ns: t.value(i),
+                recv_ns: recv.value(i),
+                seq: seq.value(i),
+                x: x.value(i),
+                y: y.value(i),
+                z: z.value(i),
+            })
+            .collect())
+    }
+
+    fn wall_ns(&self) -> i64 {
+        self.recv_ns
+    }
+}
+
+impl Row for Window {
+    const TABLE: &'static str = "window";
+
+    fn schema() -> SchemaRef {
+        Arc::new(Schema::new(vec![
+            utf8("site"),
+            utf8("vehicle"),
+            utf8("frame"),
+            f64f("dt"),
+            f64f("max_gap"),
+            u64f("seq"),
+            i64f("t_last_ns"),
+            i64f("created_ns"),
+            points_field("x"),
+            points_field("y"),
+            points_field("z"),
+        ]))
+    }
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError> {
+        RecordBatch::try_new(
+            Self::schema(),
+            vec![
+                strings(rows.iter().map(|r| r.site.as_str())),
+                strings(rows.iter().map(|r| r.vehicle.as_str())),
+                strings(rows.iter().map(|r| r.frame.as_str())),
+                f64s(rows.iter().map(|r| r.dt)),
+                f64s(rows.iter().map(|r| r.max_gap)),
+                u64s(rows.iter().map(|r| r.seq)),
+                i64s(rows.iter().map(|r| r.t_last_ns)),
+                i64s(rows.iter().map(|r| r.created_ns)),
+                points_col(rows.iter().map(|r| &r.points), 0),
+                points_col(rows.iter().map(|r| &r.points), 1),
+                points_col(rows.iter().map(|r| &r.points), 2),
+            ],
+        )
+    }
+
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+        let (site, vehicle, frame) = (
+            string_col(b, "site")?,
+            string_col(b, "vehicle")?,
+            string_col(b, "frame")?,
+        );
+        let (dt, gap, seq) = (
+            f64_col(b, "dt")?,
+            f64_col(b, "max_gap")?,
+            u64_col(b, "seq")?,
+        );
+        let (t_last, created) = (i64_col(b, "t_last_ns")?, i64_col(b, "created_ns")?);
+        let pts = read_points(b)?;
+        Ok((0..b.num_rows())
+            .map(|i| Window {
+                site: site.value(i).to_string(),
+                vehicle: vehicle.value(i).to_string(),
+                frame: frame.value(i).to_string(),
+                dt: dt.value(i),
+                max_gap: gap.value(i),
+                points: pts[i],
+                t_last_ns: t_last.value(i),
+                seq: seq.value(i),
+                created_ns: created.value(i),
+            })
+            .collect())
+    }
+
+    fn wall_ns(&self) -> i64 {
+        self.created_ns
+    }
+}
+
+fn flat_list(rows: impl Iterator<Item = Option<Vec<f64>>>) -> ArrayRef {
+    let mut b = ListBuilder::new(Float64Builder::new()).with_field(Arc::new(Field::new(
+        "item",
+        DataType::Float64,
+        false,
+    )));
+    for r in rows {
+        match r {
+            Some(v) => {
+                b.values().append_slice(&v);
+                b.append(true);
+            }
+            None => b.append(false),
+        }
+    }
+    Arc::new(b.finish())
+}
+
+fn read_flat_list(b: &RecordBatch, name: &str) -> Result<Vec<Option<Vec<f64>>>, String> {
+    let a = b
+        .column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<ListArray>())
+        .ok_or_else(|| format!("column {name:?} missing or not list<double>"))?;
+    (0..a.len())
+        .map(|i| {
+            if a.is_null(i) {
+                return Ok(None);
+            }
+            let v = a.value(i);
+            let f = v
+                .as_any()
+                .downcast_ref::<Float64Array>()
+                .ok_or_else(|| format!("column {name:?} items are not double"))?;
+            Ok(Some(f.values().to_vec()))
+        })
+        .collect()
+}
+
+impl Row for Prediction {
+    const TABLE: &'static str = "prediction";
+
+    fn schema() -> SchemaRef {
+        Arc::new(Schema::new(vec![
+            utf8("site"),
+            utf8("vehicle"),
+            utf8("frame"),
+            utf8("model"),
+            utf8("model_version"),
+            u64f("window_seq"),
+            i64f("t_last_ns"),
+            f64f("dt"),
+            points_field("x"),
+            points_field("y"),
+            points_field("z"),
+            // Samples flattened sample-major: [s][k][axis], 30 numbers a sample.
+            list_field("samples"),
+            // Per-point 3x3 covariances flattened: [k][row][col], 90 numbers.
+            list_field("cov"),
+            i64f("window_created_ns"),
+            i64f("predicted_ns"),
+        ]))
+    }
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError> {
+        RecordBatch::try_new(
+            Self::schema(),
+            vec![
+                strings(rows.iter().map(|r| r.site.as_str())),
+                strings(rows.iter().map(|r| r.vehicle.as_str())),
+                strings(rows.iter().map(|r| r.frame.as_str())),
+                strings(rows.iter().map(|r| r.model.as_str())),
+                strings(rows.iter().map(|r| r.model_version.as_str())),
+                u64s(rows.iter().map(|r| r.window_seq)),
+                i64s(rows.iter().map(|r| r.t_last_ns)),
+                f64s(rows.iter().map(|r| r.dt)),
+                points_col(rows.iter().map(|r| &r.points), 0),
+                points_col(rows.iter().map(|r| &r.points), 1),
+                points_col(rows.iter().map(|r| &r.points), 2),
+                flat_list(rows.iter().map(|r| {
+                    r.samples
+                        .as_ref()
+                        .map(|s| s.iter().flatten().flatten().copied().collect())
+                })),
+                flat_list(rows.iter().map(|r| {
+                    r.cov
+                        .as_ref()
+                        .map(|c| c.iter().flatten().copied().collect())
+                })),
+                i64s(rows.iter().map(|r| r.window_created_ns)),
+                i64s(rows.iter().map(|r| r.predicted_ns)),
+            ],
+        )
+    }
+
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+        let (site, vehicle, frame) = (
+            string_col(b, "site")?,
+            string_col(b, "vehicle")?,
+            string_col(b, "frame")?,
+        );
+        let (model, version) = (string_col(b, "model")?, string_col(b, "model_version")?);
+        let (seq, t_last, dt) = (
+            u64_col(b, "window_seq")?,
+            i64_col(b, "t_last_ns")?,
+            f64_col(b, "dt")?,
+        );
+        let (wc, pr) = (
+            i64_col(b, "window_created_ns")?,
+            i64_col(b, "predicted_ns")?,
+        );
+        let pts = read_points(b)?;
+        let samples = read_flat_list(b, "samples")?;
+        let cov = read_flat_list(b, "cov")?;
+        let per_sample = HORIZON * 3;
+        (0..b.num_rows())
+            .map(|i| {
+                let samples = match &samples[i] {
+                    None => None,
+                    Some(v) if v.len() % per_sample == 0 => Some(
+                        v.chunks(per_sample)
+                            .map(|s| std::array::from_fn(|k| std::array::from_fn(|a| s[k * 3 + a])))
+                            .collect(),
+                    ),
+                    Some(v) => return Err(format!("row {i}: samples has {} numbers", v.len())),
+                };
+                let cov = match &cov[i] {
+                    None => None,
+                    Some(v) if v.len() == HORIZON * 9 => {
+                        Some(v.chunks(9).map(|c| std::array::from_fn(|j| c[j])).collect())
+                    }
+                    Some(v) => return Err(format!("row {i}: cov has {} numbers", v.len())),
+                };
+                Ok(Prediction {
+                    site: site.value(i).to_string(),
+                    vehicle: vehicle.value(i).to_string(),
+                    frame: frame.value(i).to_string(),
+                    model: model.value(i).to_string(),
+                    model_version: version.value(i).to_string(),
+                    window_seq: seq.value(i),
+                    t_last_ns: t_last.value(i),
+                    dt: dt.value(i),
+                    points: pts[i],
+                    samples,
+                    cov,
+                    window_created_ns: wc.value(i),
+                    predicted_ns: pr.value(i),
+                })
+            })
+            .collect()
+    }
+
+    fn wall_ns(&self) -> i64 {
+        self.predicted_ns
+    }
+}
+
+impl Row for Score {
+    const TABLE: &'static str = "score";
+
+    fn schema() -> SchemaRef {
+        Arc::new(Schema::new(vec![
+            utf8("site"),
+            utf8("vehicle"),
+            utf8("model"),
+            utf8("scorer"),
+            u64f("window_seq"),
+            i64f("t_last_ns"),
+            f64f("score"),
+            i64f("window_created_ns"),
+            i64f("scored_ns"),
+        ]))
+    }
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError> {
+        RecordBatch::try_new(
+            Self::schema(),
+            vec![
+                strings(rows.iter().map(|r| r.site.as_str())),
+                strings(rows.iter().map(|r| r.vehicle.as_str())),
+                strings(rows.iter().map(|r| r.model.as_str())),
+                strings(rows.iter().map(|r| r.scorer.as_str())),
+                u64s(rows.iter().map(|r| r.window_seq)),
+                i64s(rows.iter().map(|r| r.t_last_ns)),
+                f64s(rows.iter().map(|r| r.score)),
+                i64s(rows.iter().map(|r| r.window_created_ns)),
+                i64s(rows.iter().map(|r| r.scored_ns)),
+            ],
+        )
+    }
+
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+        let (site, vehicle, model, scorer) = (
+            string_col(b, "site")?,
+            string_col(b, "vehicle")?,
+            string_col(b, "model")?,
+            string_col(b, "scorer")?,
+        );
+        let (seq, t_last, score) = (
+            u64_col(b, "window_seq")?,
+            i64_col(b, "t_last_ns")?,
+            f64_col(b, "score")?,
+        );
+        let (wc, sc) = (i64_col(b, "window_created_ns")?, i64_col(b, "scored_ns")?);
+        Ok((0..b.num_rows())
+            .map(|i| Score {
+                site: site.value(i).to_string(),
+                vehicle: vehicle.value(i).to_string(),
+                model: model.value(i).to_string(),
+                scorer: scorer.value(i).to_string(),
+                window_seq: seq.value(i),
+                t_last_ns: t_last.value(i),
+                score: score.value(i),
+                window_created_ns: wc.value(i),
+                scored_ns: sc.value(i),
+            })
+            .collect())
+    }
+
+    fn wall_ns(&self) -> i64 {
+        self.scored_ns
+    }
+}
+
+/// A table's schema as the JSON of `schemas/parquet/<table>.v1.json`.
+pub fn schema_json(schema: &Schema) -> serde_json::Value {
+    fn ty(dt: &DataType) -> serde_json::Value {
+        match dt {
+            DataType::FixedSizeList(f, n) => {
+                serde_json::json!({"fixed_size_list": ty(f.data_type()), "size": n})
+            }
+            DataType::List(f) => serde_json::json!({"list": ty(f.data_type())}),
+            DataType::Utf8 => "utf8".into(),
+            DataType::Int64 => "int64".into(),
+            DataType::UInt64 => "uint64".into(),
+            DataType::Float64 => "double".into(),
+            other => other.to_string().into(),
+        }
+    }
+    serde_json::Value::Array(
+        schema
+            .fields()
+            .iter()
+            .map(|f| serde_json::json!({"name": f.name(), "type": ty(f.data_type()), "nullable": f.is_nullable()}))
+            .collect(),
+    )
+}
+
+#[derive(Debug, Error)]
+/// A table of a sink's directory that cannot be read.
+pub enum TableError {
+    #[error("{path}: {why}")]
+    File { path: PathBuf, why: String },
+    #[error("no {table} table under {dir} (expected {dir}/{table}/date=*/*.parquet)")]
+    NoTable { dir: PathBuf, table: &'static str },
+}
+
+/// Every complete `*.parquet` file of `table` under `dir`, in name order (hidden `.tmp` skipped).
+pub fn table_files(dir: &Path, table: &str) -> Vec<PathBuf> {
+    fn walk(d: &Path, out: &mut Vec<PathBuf>) {
+        let Ok(rd) = std::fs::read_dir(d) else { return };
+        for e in rd.flatten() {
+            let p = e.path();
+            let hidden = p
+                .file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with('.'));
+            if hidden {
+                continue;
+            }
+            if p.is_dir() {
+                walk(&p, out);
+            } else if p.extension().is_some_and(|x| x == "parquet") {
+                out.push(p);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(&dir.join(table), &mut out);
+    out.sort();
+    out
+}
+
+/// Reads all rows of a table.
+pub fn read_table<R: Row>(dir: &Path) -> Result<Vec<R>, TableError> {
+    let files = table_files(dir, R::TABLE);
+    if files.is_empty() {
+        return Err(TableError::NoTable {
+            dir: dir.to_path_buf(),
+            table: R::TABLE,
+        });
+    }
+    let mut rows = Vec::new();
+    for path in files {
+        let err = |e: &dyn std::fmt::Display| TableError::File {
+            path: path.clone(),
+            why: e.to_string(),
+        };
+        let f = File::open(&path).map_err(|e| err(&e))?;
+        let reader = ParquetRecordBatchReaderBuilder::try_new(f)
+            .and_then(|b| b.build())
+            .map_err(|e| err(&e))?;
+        for batch in reader {
+            let batch = batch.map_err(|e| err(&e))?;
+            rows.extend(R::from_batch(&batch).map_err(|e| err(&e))?);
+        }
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn prediction(samples: bool) -> Prediction {
+        Prediction {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            model: "cv".into(),
+            model_version: "1".into(),
+            window_seq: 4,
+            t_last_ns: 5,
+            dt: 0.1,
+            points: std::array::from_fn(|k| [k as f64, 1.0, 2.0]),
+            samples: samples.then(|| vec![std::array::from_fn(|k| [k as f64, -1.0, 0.5]); 3]),
+            cov: samples.then(|| vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; HORIZON]),
+            window_created_ns: 6,
+            predicted_ns: 7,
+        }
+    }
+
+    fn round_trip<R: Row + PartialEq + std::fmt::Debug>(rows: Vec<R>) {
+        assert!(!rows.is_empty());
+        let b = R::to_batch(&rows).unwrap();
+        assert_eq!(b.num_rows(), rows.len());
+        assert_eq!(R::from_batch(&b).unwrap(), rows);
+    }
+
+    #[test]
+    fn all_four_tables_round_trip_through_arrow() {
+        round_trip(vec![prediction(true), prediction(false)]);
+        round_trip(
+            (0..3)
+                .map(|i| Position {
+                    site: "s".into(),
+                    vehicle: format!("v{i}"),
+                    source: "replay".into(),
+                    frame: "site-enu".into(),
+                    t_ns: -5 + i,
+                    recv_ns: 1_700_000_000_000_000_000 + i,
+                    seq: i as u64,
+                    x: 0.25 * i as f64,
+                    y: -1.5,
+                    z: f64::MAX,
+                })
+                .collect(),
+        );
+        round_trip(vec![Window {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            dt: 0.1,
+            max_gap: 0.5,
+            points: std::array::from_fn(|k| [k as f64, -(k as f64), 1e-9]),
+            t_last_ns: 900_000_000,
+            seq: u64::MAX,
+            created_ns: 3,
+        }]);
+        round_trip(vec![Score {
+            site: "s".into(),
+            vehicle: "v".into(),
+            model: "truth".into(),
+            scorer: "gan-demo".into(),
+            window_seq: 2,
+            t_last_ns: 4,
+            score: -3.75,
+            window_created_ns: 5,
+            scored_ns: 6,
+        }]);
+    }
+
+    #[test]
+    fn schema_files_match_the_code() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas/parquet");
+        for (table, schema) in [
+            (Position::TABLE, Position::schema()),
+            (Window::TABLE, Window::schema()),
+            (Prediction::TABLE, Prediction::schema()),
+            (Score::TABLE, Score::schema()),
+        ] {
+            let want = serde_json::json!({
+                "table": table,
+                "version": 1,
+                "partitioning": "date=YYYY-MM-DD (UTC, from the row's wall-clock time)",
+                "columns": schema_json(&schema),
+            });
+            let path = dir.join(format!("{table}.v1.json"));
+            if std::env::var_os("TOUCHDOWN_BLESS").is_some() {
+                std::fs::create_dir_all(&dir).unwrap();
+                std::fs::write(&path, serde_json::to_string_pretty(&want).unwrap() + "\n").unwrap();
+            }
+            let have: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+            assert_eq!(
+                have,
+                want,
+                "{} differs from the code (TOUCHDOWN_BLESS=1 rewrites it)",
+                path.display()
+            );
+        }
+    }
+}

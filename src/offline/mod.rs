@@ -1,0 +1,9 @@
+//! Offline tools: evaluation on window files, labelled training sets, model fits, the report
+//! from Parquet and the benchmarks. They use the models ([`crate::predict`]) and the formats,
+//! never a stage.
+
+pub mod bench;
+pub mod eval;
+pub mod fit_gmr;
+pub mod labelled;
+pub mod report;

@@ -1,0 +1,101 @@
+//! The bus contract's conformance suite (`touchdown::bus::conformance`) against every backend:
+//! zenoh (two real sessions linked over TCP on 127.0.0.1) and in-memory; and its own negative
+//! controls: a backend that loses messages and one that reorders them must fail it.
+
+use touchdown::bus::conformance::{self, Backend, Lossy, Reordering};
+use touchdown::bus::memory::Hub;
+use touchdown::bus::zenoh::ZenohBus;
+use touchdown::bus::{Bus, BusConfig};
+
+use crate::common::free_port;
+
+/// Two zenoh sessions: the consumer's listening on a free port, the producer's connecting to it.
+struct Zenoh;
+
+impl Backend for Zenoh {
+    fn name(&self) -> String {
+        "zenoh".into()
+    }
+    fn pair(&self, site: &str) -> (Box<dyn Bus>, Box<dyn Bus>) {
+        let port = free_port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let consumer = ZenohBus::open(
+            &BusConfig {
+                listen: vec![endpoint.clone()],
+                ..BusConfig::default()
+            },
+            site,
+        )
+        .expect("consumer session");
+        let producer = ZenohBus::open(
+            &BusConfig {
+                listen: vec![],
+                connect: vec![endpoint],
+                ..BusConfig::default()
+            },
+            site,
+        )
+        .expect("producer session");
+        (Box::new(consumer), Box::new(producer))
+    }
+}
+
+struct Memory;
+
+impl Backend for Memory {
+    fn name(&self) -> String {
+        "memory".into()
+    }
+    fn pair(&self, site: &str) -> (Box<dyn Bus>, Box<dyn Bus>) {
+        let hub = Hub::new();
+        (Box::new(hub.bus(site)), Box::new(hub.bus(site)))
+    }
+}
+
+fn failures(b: &dyn Backend) -> Vec<String> {
+    conformance::run(b)
+        .into_iter()
+        .filter_map(|o| o.result.err().map(|e| format!("{}: {e}", o.check)))
+        .collect()
+}
+
+fn assert_conforms(b: &dyn Backend) {
+    let f = failures(b);
+    assert!(f.is_empty(), "{} breaks the bus contract:\n{}", b.name(), f.join("\n"));
+}
+
+#[test]
+fn zenoh_keeps_the_bus_contract() {
+    assert_conforms(&Zenoh);
+}
+
+#[test]
+fn memory_keeps_the_bus_contract() {
+    assert_conforms(&Memory);
+}
+
+#[test]
+fn the_suite_fails_a_lossy_backend() {
+    let f = failures(&Lossy(Memory));
+    assert!(
+        f.iter().any(|e| e.starts_with("order per producer")),
+        "{f:?}"
+    );
+    assert!(
+        f.iter().any(|e| e.starts_with("back-pressure without loss")),
+        "{f:?}"
+    );
+    assert!(
+        f.iter().any(|e| e.starts_with("end of stream after all data")),
+        "{f:?}"
+    );
+}
+
+#[test]
+fn the_suite_fails_a_reordering_backend() {
+    let f = failures(&Reordering(Memory));
+    assert!(
+        f.iter().any(|e| e.starts_with("back-pressure without loss")),
+        "{f:?}"
+    );
+}

@@ -1,0 +1,195 @@
+//! touchdown's GMR against the outside reference, the Python `gmr` package (2.0.3): the same
+//! mixtures conditioned on the same inputs give the same weights, means and covariances.
+
+use crate::common;
+
+use nalgebra::{DMatrix, DVector};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use touchdown::predict::gmr::{Conditioner, Gmm};
+
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    StandardNormal.sample(rng)
+}
+
+/// A random SPD matrix with eigenvalues spread log-uniformly over `min_eig..max_eig`.
+fn spd(rng: &mut ChaCha8Rng, d: usize, min_eig: f64, max_eig: f64) -> DMatrix<f64> {
+    let a = DMatrix::from_fn(d, d, |_, _| normal(rng));
+    let q = a.qr().q();
+    let eig = DVector::from_fn(d, |i, _| {
+        let f = if d > 1 {
+            i as f64 / (d - 1) as f64
+        } else {
+            0.0
+        };
+        (min_eig.ln() + f * (max_eig.ln() - min_eig.ln())).exp()
+    });
+    let m = &q * DMatrix::from_diagonal(&eig) * q.transpose();
+    (&m + m.transpose()) * 0.5
+}
+
+fn mixture(
+    rng: &mut ChaCha8Rng,
+    k: usize,
+    d: usize,
+    min_eig: f64,
+    max_eig: f64,
+    scale0: f64,
+) -> Gmm {
+    let mut s = DMatrix::identity(d, d);
+    s[(0, 0)] = scale0;
+    let priors: Vec<f64> = (0..k).map(|_| rng.random_range(0.2..1.0)).collect();
+    let total: f64 = priors.iter().sum();
+    Gmm {
+        priors: priors.iter().map(|p| p / total).collect(),
+        means: (0..k)
+            .map(|_| &s * DVector::from_fn(d, |_, _| 2.0 * normal(rng)))
+            .collect(),
+        covariances: (0..k)
+            .map(|_| &s * spd(rng, d, min_eig, max_eig) * &s)
+            .collect(),
+    }
+}
+
+fn rel_err(a: &[f64], b: &[f64]) -> f64 {
+    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+        / scale
+}
+
+fn flat(v: &serde_json::Value) -> Vec<f64> {
+    match v {
+        serde_json::Value::Array(a) => a.iter().flat_map(flat).collect(),
+        other => vec![other.as_f64().unwrap()],
+    }
+}
+
+fn compare(name: &str, gmm: &Gmm, dx: usize, xs: &[DVector<f64>]) {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("spec.json");
+    let json = serde_json::json!({
+        "priors": gmm.priors,
+        "means": gmm.means.iter().map(|m| m.iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>(),
+        "covariances": gmm.covariances.iter().map(|c| c.row_iter().map(|r| r.iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>()).collect::<Vec<_>>(),
+        "dx": dx,
+        "xs": xs.iter().map(|x| x.iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>(),
+    });
+    std::fs::write(&spec, json.to_string()).unwrap();
+    let out = std::process::Command::new(common::python())
+        .arg(common::root().join("tests/peers/gmr_reference.py"))
+        .arg(&spec)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "gmr_reference.py: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let want: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    // One answer per input: a peer that printed nothing (or less) must fail, not pass.
+    assert_eq!(
+        want.len(),
+        xs.len(),
+        "{name}: gmr_reference.py answered {} of {} inputs",
+        want.len(),
+        xs.len()
+    );
+    let cond = Conditioner::new(gmm, dx).unwrap();
+    let covs = cond.component_covariances();
+    let mut worst = [0.0f64; 4];
+    for (x, w) in xs.iter().zip(&want) {
+        let c = cond.condition(x);
+        worst[0] = worst[0].max(rel_err(&c.weights, &flat(&w["weights"])));
+        let means: Vec<f64> = c.means.iter().flat_map(|m| m.iter().copied()).collect();
+        worst[1] = worst[1].max(rel_err(&means, &flat(&w["means"])));
+        let cv: Vec<f64> = covs
+            .iter()
+            .flat_map(|m| {
+                m.row_iter()
+                    .flat_map(|r| r.iter().copied().collect::<Vec<_>>())
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        worst[2] = worst[2].max(rel_err(&cv, &flat(&w["covariances"])));
+        worst[3] = worst[3].max(rel_err(c.mean.as_slice(), &flat(&w["mean"])));
+    }
+    eprintln!(
+        "{name}: worst relative differences weights {:.1e}, means {:.1e}, covariances {:.1e}, mixture mean {:.1e}",
+        worst[0], worst[1], worst[2], worst[3]
+    );
+    for (what, e) in ["weights", "means", "covariances", "mixture mean"]
+        .iter()
+        .zip(worst)
+    {
+        assert!(
+            e < 1e-9,
+            "{name}: {what} differ from gmr by {e:.2e} (relative)"
+        );
+    }
+}
+
+fn inputs(rng: &mut ChaCha8Rng, gmm: &Gmm, dx: usize, n: usize) -> Vec<DVector<f64>> {
+    (0..n)
+        .map(|i| {
+            // Near a component's mean, so that several components carry weight.
+            let k = i % gmm.components();
+            let m = gmm.means[k].rows(0, dx).into_owned();
+            let sd = DVector::from_fn(dx, |j, _| gmm.covariances[k][(j, j)].sqrt());
+            m + sd.map(|s| s * 0.7 * normal(rng))
+        })
+        .collect()
+}
+
+#[test]
+fn conditionals_match_the_python_gmr_package() {
+    let mut rng = ChaCha8Rng::seed_from_u64(2026);
+    let cases = [
+        (
+            "well conditioned",
+            mixture(&mut rng, 3, 8, 0.5, 3.0, 1.0),
+            4,
+        ),
+        (
+            "ill conditioned (cond 1e6)",
+            mixture(&mut rng, 4, 10, 1e-4, 1e2, 1.0),
+            5,
+        ),
+        (
+            "a feature scaled by 1e4",
+            mixture(&mut rng, 3, 8, 0.3, 2.0, 1e4),
+            3,
+        ),
+        (
+            "trajectory-sized (60 = 30 + 30)",
+            mixture(&mut rng, 3, 60, 0.1, 10.0, 1.0),
+            30,
+        ),
+    ];
+    for (name, gmm, dx) in cases {
+        let xs = inputs(&mut rng, &gmm, dx, 40);
+        compare(name, &gmm, dx, &xs);
+    }
+}
+
+#[test]
+fn the_golden_value_of_gmrs_own_tests() {
+    // gmr's test_gmm.py: GMM(2 components, priors [.5, .5], means [[0, 1], [1, 2]], identity
+    // covariances) predicting index 1 from x0 = 0 gives 1.37754067.
+    let gmm = Gmm {
+        priors: vec![0.5, 0.5],
+        means: vec![
+            DVector::from_vec(vec![0.0, 1.0]),
+            DVector::from_vec(vec![1.0, 2.0]),
+        ],
+        covariances: vec![DMatrix::identity(2, 2); 2],
+    };
+    let y = Conditioner::new(&gmm, 1)
+        .unwrap()
+        .condition(&DVector::from_vec(vec![0.0]))
+        .mean[0];
+    assert!((y - 1.37754067).abs() < 5e-9, "{y}");
+    compare("golden", &gmm, 1, &[DVector::from_vec(vec![0.0])]);
+}

@@ -1,0 +1,17 @@
+//! The integration tests, in one test binary (each binary links zenoh, arrow and ONNX Runtime:
+//! one link instead of ten on two cores). Modules are named as the test files were, so a
+//! nextest filter names one as `test(/^multiprocess::/)`. `tests/onnx_missing_library.rs`
+//! stays its own binary: it needs a process that has never loaded ONNX Runtime.
+
+mod bad_input;
+mod bus;
+mod common;
+mod demo_pipeline;
+mod gan_smoke;
+mod gmr_models;
+mod gmr_reference;
+mod multiprocess;
+mod onnx_runtime;
+mod peer_python;
+mod shipped_models;
+mod startup_routes;
