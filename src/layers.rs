@@ -119,6 +119,31 @@ fn paths_in(text: &str, module: &[String], is_mod_rs: bool) -> Vec<Vec<String>> 
     out
 }
 
+/// The child modules a file declares (`mod x;`) and then names as `x::…` outside comments.
+fn children_used(text: &str) -> Vec<String> {
+    let code: Vec<&str> = text
+        .lines()
+        .map(|l| l.find("//").map_or(l, |i| &l[..i]))
+        .collect();
+    let declared = code.iter().filter_map(|l| {
+        let l = l.trim();
+        let l = l.strip_prefix("pub(crate) ").or_else(|| l.strip_prefix("pub ")).unwrap_or(l);
+        l.strip_prefix("mod ")?.strip_suffix(';').map(str::trim)
+    });
+    declared
+        .filter(|name| {
+            let pat = format!("{name}::");
+            code.iter().any(|l| {
+                l.match_indices(&pat).any(|(i, _)| {
+                    let before = l[..i].chars().next_back();
+                    !before.is_some_and(|c| c.is_ascii_alphanumeric() || c == '_' || c == ':')
+                })
+            })
+        })
+        .map(str::to_string)
+        .collect()
+}
+
 /// The longest prefix of `path` that is a file of the tree: the file a path reaches.
 fn file_of(path: &[String], files: &BTreeMap<Vec<String>, PathBuf>) -> Option<Vec<String>> {
     (1..=path.len())
@@ -137,16 +162,23 @@ pub(crate) fn violations(src: &Path) -> Vec<String> {
     let mut edges: BTreeMap<Vec<String>, BTreeSet<Vec<String>>> = BTreeMap::new();
     for (module, file) in &files {
         let Some(top) = module.first() else { continue };
-        let Some(own) = layer_of(top) else {
+        if top == "layers" {
+            continue; // this checker, a test of the crate root
+        }
+        // A file in no layer is named, and its imports still count for the circles.
+        let own = layer_of(top);
+        if own.is_none() {
             out.push(format!("{}: top-level module {top:?} is in no layer", file.display()));
-            continue;
-        };
+        }
         let text = std::fs::read_to_string(src.join(file)).unwrap_or_default();
         let is_mod_rs = file.file_name().is_some_and(|n| n == "mod.rs");
         for path in paths_in(&text, module, is_mod_rs) {
             let Some(target) = path.first() else { continue };
-            let Some(theirs) = layer_of(target) else {
-                continue; // a crate-root item, e.g. a re-export
+            if let Some(to) = file_of(&path, &files).filter(|t| t != module) {
+                edges.entry(module.clone()).or_default().insert(to);
+            }
+            let (Some(own), Some(theirs)) = (own, layer_of(target)) else {
+                continue; // no layer to compare (or a crate-root item)
             };
             if theirs > own {
                 out.push(format!(
@@ -162,7 +194,13 @@ pub(crate) fn violations(src: &Path) -> Vec<String> {
                     path.join("::")
                 ));
             }
-            if let Some(to) = file_of(&path, &files).filter(|t| t != module) {
+        }
+        // A module also uses the children it names by relative path (`cv::CvConfig` in
+        // `stages/mod.rs`): a registry depends on its entries.
+        for child in children_used(&text) {
+            let mut to = module.clone();
+            to.push(child);
+            if files.contains_key(&to) {
                 edges.entry(module.clone()).or_default().insert(to);
             }
         }
@@ -268,13 +306,20 @@ fn the_checker_sees_an_upward_path_and_a_circle() {
         std::fs::create_dir_all(f.parent().expect("parent")).expect("mkdir");
         std::fs::write(f, text).expect("write");
     };
-    w("core/mod.rs", "pub mod a;\npub mod b;\n");
+    w("core/mod.rs", "pub mod a;\npub mod b;\npub use b::g;\n");
     // An inline upward path, and a circle a -> b -> a inside one layer.
     w("core/a.rs", "fn f() { crate::runtime::run(); crate::core::b::g(); }\n");
-    w("core/b.rs", "use crate::core::a::f;\n// crate::offline::x in a comment is no import\n");
-    w("runtime/mod.rs", "use crate::core::a;\n");
+    w(
+        "core/b.rs",
+        "use crate::core::a::f;\nuse super::X; // crate::offline::x in a comment is no import\n",
+    );
+    w("runtime/mod.rs", "pub fn run() {}\n");
     let v = violations(dir.path());
     assert_eq!(v.len(), 2, "{v:?}");
     assert!(v[0].contains("core/a.rs") && v[0].contains("runtime::run"), "{v:?}");
-    assert!(v[1].starts_with("import circle of 2 files"), "{v:?}");
+    // a -> b -> a, and b -> core/mod.rs (super::X) -> b (the relative `b::g`).
+    assert_eq!(
+        v[1], "import circle of 3 files: core/a.rs, core/b.rs, core/mod.rs",
+        "{v:?}"
+    );
 }

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 
-use super::{BenchCommand, PipelineArgs, overrides};
+use super::args::{BenchCommand, PipelineArgs, overrides};
 use touchdown::core::trajectory::split;
 use touchdown::offline::bench::{median, median_per_item, run_length};
 use touchdown::predict::gmr::model::GmrModel;

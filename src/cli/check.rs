@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::{Result, bail};
 
-use super::{PipelineArgs, load};
+use super::args::{PipelineArgs, load};
 
 pub fn execute(pipeline: &Path, args: &PipelineArgs) -> Result<()> {
     let p = load(pipeline, args)?;

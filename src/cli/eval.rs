@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 
-use super::{EvalArgs, EvalModel};
+use super::args::{EvalArgs, EvalModel};
 use touchdown::offline::eval::ModelEval;
 use touchdown::offline::report::render::Format;
 

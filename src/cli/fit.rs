@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::{ConventionArg, FitCommand};
+use super::args::{ConventionArg, FitCommand};
 use touchdown::formats::FormatError;
 use touchdown::formats::window_file::{DataKind, data_kind};
 use touchdown::offline::fit_gmr::{Components, TrainConfig, train};

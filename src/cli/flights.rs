@@ -2,7 +2,7 @@
 
 use anyhow::{Result, bail};
 
-use super::FlightsCommand;
+use super::args::FlightsCommand;
 
 pub fn execute(what: FlightsCommand) -> Result<()> {
     match what {

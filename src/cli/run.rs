@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use super::{PipelineArgs, load};
+use super::args::{PipelineArgs, load};
 use touchdown::runtime::ComponentReport;
 
 pub fn execute(

@@ -186,8 +186,8 @@ dir = "{o}"
             "{f}:15:1: stages \"gmr\": model {}/gmr-demo/gmr.json has dt = 0.1 s but the window stage feeding this stage has dt = 0.2 s",
             models.display()
         ),
-        format!("{f}:21:1: stages \"gan\": "),
-        format!("{f}:27:1: stages \"score\": score needs \"window\" as its first input"),
+        format!("{f}:22:1: stages \"gan\": "),
+        format!("{f}:29:1: stages \"score\": score needs \"window\" as its first input"),
     ] {
         assert!(err.contains(&want), "missing {want:?} in:\n{err}");
     }

@@ -86,7 +86,10 @@ fn models_with_wrong_dimensions_or_dt_are_refused_with_a_clear_message() {
         &["bus.listen=[]".parse().unwrap()],
     )
     .unwrap();
-    let e = touchdown::runtime::run(&p, None).unwrap_err().to_string();
+    let e = format!(
+        "{:#}",
+        anyhow::Error::from(touchdown::runtime::run(&p, None).unwrap_err())
+    );
     assert!(
         e.contains("gmr2") && e.contains("dt = 1 s") && e.contains("dt = 0.1 s"),
         "{e}"

@@ -1,0 +1,343 @@
+//! The arguments of every verb (clap), and the pipeline loading that `run`, `stage`, `check`
+//! and `bench pipeline` share.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+use touchdown::offline::report::render::Format;
+use touchdown::pipeline::{Override, Pipeline};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "touchdown",
+    version,
+    about = "Landing-trajectory prediction for UAS, streaming over zenoh"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Options that change a pipeline file as it is loaded.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PipelineArgs {
+    /// Override one value: ID.KEY=VALUE (a component), bus.KEY=VALUE or site=VALUE. Repeatable.
+    #[arg(long = "set", value_name = "K=V")]
+    pub set: Vec<Override>,
+    /// Listen on this zenoh endpoint instead of the file's bus.listen (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Do not listen at all (overrides bus.listen).
+    #[arg(long, conflicts_with = "listen")]
+    pub no_listen: bool,
+    /// Connect to this zenoh endpoint (repeatable), added to the file's bus.connect.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run every component of a pipeline in this process.
+    Run {
+        pipeline: PathBuf,
+        #[command(flatten)]
+        args: PipelineArgs,
+        /// Also write the components' counters as JSON to this file.
+        #[arg(long, value_name = "FILE")]
+        summary_json: Option<PathBuf>,
+    },
+    /// Run one component of a pipeline, connected to the others over zenoh.
+    Stage {
+        /// Component id in the pipeline file.
+        id: String,
+        #[arg(long)]
+        pipeline: PathBuf,
+        #[command(flatten)]
+        args: PipelineArgs,
+        #[arg(long, value_name = "FILE")]
+        summary_json: Option<PathBuf>,
+    },
+    /// Check a pipeline file and list every problem with its location.
+    Check {
+        pipeline: PathBuf,
+        #[command(flatten)]
+        args: PipelineArgs,
+    },
+    /// Per-model, per-point displacement error from a Parquet sink's directory.
+    Report {
+        dir: PathBuf,
+        #[arg(long, value_enum, default_value = "markdown")]
+        format: Format,
+        /// Draw error against horizon and example tracks into this PNG.
+        #[arg(long, value_name = "FILE.png")]
+        plot: Option<PathBuf>,
+        /// Example tracks in the plot.
+        #[arg(long, default_value_t = 6)]
+        examples: usize,
+    },
+    /// Per-point displacement error of models on the paper's window files (traj_id,step,x,y,z).
+    Eval(EvalArgs),
+    /// Fit models.
+    Fit {
+        #[command(subcommand)]
+        what: FitCommand,
+    },
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+    /// Flight-log utilities.
+    Flights {
+        #[command(subcommand)]
+        what: FlightsCommand,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Window files, e.g. ../shared/data/vertical/val.csv. Repeatable.
+    #[arg(long = "data", required = true)]
+    pub data: Vec<PathBuf>,
+    /// Models to evaluate.
+    #[arg(long = "model", value_enum, default_values_t = vec![EvalModel::Cv])]
+    pub models: Vec<EvalModel>,
+    /// Steps the constant-velocity velocity is averaged over.
+    #[arg(long, default_value_t = 1)]
+    pub cv_history: usize,
+    /// GMR model file, for --model gmr.
+    #[arg(long)]
+    pub gmr_model: Option<PathBuf>,
+    /// GAN model directory, for --model gan.
+    #[arg(long)]
+    pub gan_model: Option<PathBuf>,
+    /// Noise samples per trajectory (GAN, process); the point prediction is their mean.
+    #[arg(long, default_value_t = 20)]
+    pub samples: usize,
+    /// Samples per trajectory for a second spread measurement (0: none), where the spread
+    /// statistic's small-sample bias is small.
+    #[arg(long, default_value_t = 500)]
+    pub spread_samples: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// How a window's K noise rows (GAN) or rollouts (process) depend on each other.
+    #[arg(long, value_enum, default_value = "lhs")]
+    pub noise: touchdown::core::sampling::Design,
+    /// Rollouts per trajectory for --model floor.
+    #[arg(long, default_value_t = 2000)]
+    pub floor_samples: usize,
+    /// Print the paper's Table 1 columns (GAN, GMR) beside ours.
+    #[arg(long)]
+    pub paper: bool,
+    #[arg(long, value_enum, default_value = "markdown")]
+    pub format: Format,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EvalModel {
+    Cv,
+    Gmr,
+    Gan,
+    /// The simulated sets' own generating process (vertical, linear): the floor and the
+    /// calibrated spread any sampler is judged against.
+    Process,
+    /// The best point prediction on a simulated set: the geometric median of many rollouts of
+    /// its process (`--floor-samples`, drawn with the `--noise` design).
+    Floor,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ConventionArg {
+    Absolute,
+    Relative,
+    /// Fit both and keep the better on validation.
+    Both,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum FitCommand {
+    /// Gaussian Mixture Regression by EM (full covariances, k-means++ start, restarts).
+    Gmr {
+        /// Window files (traj_id,step,x,y,z) or raw flight logs (flight_id,t,x,y,z; CSV or
+        /// Parquet), not mixed. Repeatable.
+        #[arg(long = "data", required = true)]
+        data: Vec<PathBuf>,
+        /// For window files: windows_index.csv, to label windows by their raw flight.
+        #[arg(long)]
+        index: Option<PathBuf>,
+        /// Seconds per step. Required for raw flights (resampled at it, as the window stage
+        /// does); for window files, the step they were sampled at, if they were.
+        #[arg(long)]
+        dt: Option<f64>,
+        /// The window stage's max_gap, for raw flights.
+        #[arg(long, default_value_t = 0.5)]
+        max_gap: f64,
+        /// For raw flights: keep every N-th trajectory of a flight (neighbours are near-duplicates).
+        #[arg(long, default_value_t = 1)]
+        stride: usize,
+        /// Raw flights to leave out (e.g. the demo's), comma-separated.
+        #[arg(long, value_delimiter = ',')]
+        exclude_flights: Vec<String>,
+        /// Number of components, or `auto` to choose on validation flights.
+        #[arg(long, default_value = "auto")]
+        components: String,
+        #[arg(long, value_enum, default_value = "both")]
+        convention: ConventionArg,
+        #[arg(long, default_value_t = 3)]
+        restarts: usize,
+        #[arg(long, default_value_t = 300)]
+        max_iter: usize,
+        /// Covariance regularisation added to the diagonal in standardised units; comma-separated
+        /// values are all tried and the best on validation kept.
+        #[arg(long, value_delimiter = ',', default_value = "1e-4,1e-3,1e-2,1e-1")]
+        reg: Vec<f64>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Share of flights held out for validation.
+        #[arg(long, default_value_t = 0.2)]
+        val_fraction: f64,
+        #[arg(long, default_value = "site-enu")]
+        frame: String,
+        /// Output directory; the model is written to DIR/gmr.json.
+        #[arg(long)]
+        out: PathBuf,
+        /// Model name (default: the output directory's name).
+        #[arg(long)]
+        name: Option<String>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Positions per second of a whole in-process pipeline run (sources to Parquet).
+    Pipeline {
+        pipeline: PathBuf,
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Where the sinks write (one subdirectory per run).
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
+        #[command(flatten)]
+        args: PipelineArgs,
+    },
+    /// GAN stage throughput: encoder once per window, decoder on K samples each, one thread,
+    /// beside ONNX Runtime from Python and PyTorch eager (K full generator runs, and encoder
+    /// once), with FLOPs and what ONNX Runtime's graph optimiser does.
+    Gan {
+        #[arg(long)]
+        model: PathBuf,
+        /// Window file whose observed halves are the inputs.
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, default_value_t = 20)]
+        samples: usize,
+        #[arg(long, value_delimiter = ',', default_value = "1,64,1024")]
+        batch: Vec<usize>,
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Python with onnxruntime, to measure it side by side (skipped if not given).
+        #[arg(long)]
+        python: Option<PathBuf>,
+    },
+    /// Score stage model work: the discriminator on 4 trajectories a window, one thread.
+    Score {
+        /// GAN model directory (discriminator.onnx).
+        #[arg(long)]
+        model: PathBuf,
+        /// Window file whose trajectories are scored.
+        #[arg(long)]
+        data: PathBuf,
+        /// Batch sizes, in windows (the stage's max_batch is in trajectories: 4 a window).
+        #[arg(long, value_delimiter = ',', default_value = "1,16,64")]
+        batch: Vec<usize>,
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+    },
+    /// GMR prediction time per window, one at a time and in batches, beside the Python `gmr`
+    /// package on the same model and windows.
+    Gmr {
+        #[arg(long)]
+        model: PathBuf,
+        /// Window file whose observed halves are the inputs.
+        #[arg(long)]
+        data: PathBuf,
+        /// Batch sizes.
+        #[arg(long, value_delimiter = ',', default_value = "1,64,1024")]
+        batch: Vec<usize>,
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Python with the `gmr` package, to measure it side by side (skipped if not given).
+        #[arg(long)]
+        python: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum FlightsCommand {
+    /// Copy some flights of a flight log (CSV or Parquet) into a zstd Parquet flight log.
+    Extract {
+        /// Flight logs to take them from. Repeatable.
+        #[arg(long = "input", required = true)]
+        inputs: Vec<PathBuf>,
+        /// Flight ids, comma-separated.
+        #[arg(long, value_delimiter = ',', required = true)]
+        flights: Vec<String>,
+        #[arg(long)]
+        output: PathBuf,
+    },
+    /// List the flights of a log with their row counts and time spans.
+    List { input: PathBuf },
+    /// Write a window file (traj_id,step,x,y,z) of flights drawn from a simulated set's
+    /// generating process: a fresh test set as large as you like.
+    Simulate {
+        #[arg(long, value_enum)]
+        kind: touchdown::predict::simulator::Kind,
+        #[arg(long, default_value_t = 10_000)]
+        count: u64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        output: PathBuf,
+    },
+}
+
+/// The overrides that `args` make to a pipeline file (`--set`, `--listen`, `--no-listen`).
+pub fn overrides(args: &PipelineArgs) -> Vec<Override> {
+    let mut ov = args.set.clone();
+    let list =
+        |v: &[String]| toml::Value::Array(v.iter().cloned().map(toml::Value::String).collect());
+    if args.no_listen {
+        ov.push(Override {
+            target: Some("bus".into()),
+            key: "listen".into(),
+            value: list(&[]),
+        });
+    } else if !args.listen.is_empty() {
+        ov.push(Override {
+            target: Some("bus".into()),
+            key: "listen".into(),
+            value: list(&args.listen),
+        });
+    }
+    ov
+}
+
+/// Loads a pipeline file with `args` applied.
+pub fn load(path: &Path, args: &PipelineArgs) -> Result<Pipeline> {
+    let mut p = Pipeline::load(path, &overrides(args))?;
+    p.bus.connect.extend(args.connect.iter().cloned());
+    Ok(p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn cli_is_consistent() {
+        Cli::command().debug_assert();
+    }
+}
