@@ -127,7 +127,10 @@ fn children_used(text: &str) -> Vec<String> {
         .collect();
     let declared = code.iter().filter_map(|l| {
         let l = l.trim();
-        let l = l.strip_prefix("pub(crate) ").or_else(|| l.strip_prefix("pub ")).unwrap_or(l);
+        let l = l
+            .strip_prefix("pub(crate) ")
+            .or_else(|| l.strip_prefix("pub "))
+            .unwrap_or(l);
         l.strip_prefix("mod ")?.strip_suffix(';').map(str::trim)
     });
     declared
@@ -168,7 +171,10 @@ pub(crate) fn violations(src: &Path) -> Vec<String> {
         // A file in no layer is named, and its imports still count for the circles.
         let own = layer_of(top);
         if own.is_none() {
-            out.push(format!("{}: top-level module {top:?} is in no layer", file.display()));
+            out.push(format!(
+                "{}: top-level module {top:?} is in no layer",
+                file.display()
+            ));
         }
         let text = std::fs::read_to_string(src.join(file)).unwrap_or_default();
         let is_mod_rs = file.file_name().is_some_and(|n| n == "mod.rs");
@@ -275,10 +281,19 @@ fn cycles(
         .map(|scc| {
             let mut names: Vec<String> = scc
                 .iter()
-                .map(|m| files.get(*m).map(|f| f.display().to_string()).unwrap_or_default())
+                .map(|m| {
+                    files
+                        .get(*m)
+                        .map(|f| f.display().to_string())
+                        .unwrap_or_default()
+                })
                 .collect();
             names.sort();
-            format!("import circle of {} files: {}", names.len(), names.join(", "))
+            format!(
+                "import circle of {} files: {}",
+                names.len(),
+                names.join(", ")
+            )
         })
         .collect()
 }
@@ -308,7 +323,10 @@ fn the_checker_sees_an_upward_path_and_a_circle() {
     };
     w("core/mod.rs", "pub mod a;\npub mod b;\npub use b::g;\n");
     // An inline upward path, and a circle a -> b -> a inside one layer.
-    w("core/a.rs", "fn f() { crate::runtime::run(); crate::core::b::g(); }\n");
+    w(
+        "core/a.rs",
+        "fn f() { crate::runtime::run(); crate::core::b::g(); }\n",
+    );
     w(
         "core/b.rs",
         "use crate::core::a::f;\nuse super::X; // crate::offline::x in a comment is no import\n",
@@ -316,7 +334,10 @@ fn the_checker_sees_an_upward_path_and_a_circle() {
     w("runtime/mod.rs", "pub fn run() {}\n");
     let v = violations(dir.path());
     assert_eq!(v.len(), 2, "{v:?}");
-    assert!(v[0].contains("core/a.rs") && v[0].contains("runtime::run"), "{v:?}");
+    assert!(
+        v[0].contains("core/a.rs") && v[0].contains("runtime::run"),
+        "{v:?}"
+    );
     // a -> b -> a, and b -> core/mod.rs (super::X) -> b (the relative `b::g`).
     assert_eq!(
         v[1], "import circle of 3 files: core/a.rs, core/b.rs, core/mod.rs",

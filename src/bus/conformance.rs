@@ -19,6 +19,9 @@ pub trait Backend {
     fn pair(&self, site: &str) -> (Box<dyn Bus>, Box<dyn Bus>);
 }
 
+/// One check of the contract.
+type Check = fn(&dyn Backend) -> Result<(), String>;
+
 /// One check's result.
 #[derive(Debug)]
 pub struct Outcome {
@@ -28,7 +31,7 @@ pub struct Outcome {
 
 /// Runs every check against `backend`.
 pub fn run(backend: &dyn Backend) -> Vec<Outcome> {
-    let checks: [(&'static str, fn(&dyn Backend) -> Result<(), String>); 5] = [
+    let checks: [(&'static str, Check); 5] = [
         ("order per producer", order_per_producer),
         ("back-pressure without loss", backpressure_without_loss),
         ("end of stream after all data", end_after_all_data),
@@ -120,7 +123,10 @@ fn publish(p: &mut dyn Publish, vehicle: &str, seq: u64) -> Result<(), String> {
 
 fn order_per_producer(b: &dyn Backend) -> Result<(), String> {
     let l = link(b, "conf-order", 4096)?;
-    let mut p = l.producer.publisher(&Topic::Window).map_err(|e| e.to_string())?;
+    let mut p = l
+        .producer
+        .publisher(&Topic::Window)
+        .map_err(|e| e.to_string())?;
     let vehicles = ["a", "b", "c"];
     for seq in 0..300 {
         for v in vehicles {
@@ -149,7 +155,10 @@ fn order_per_producer(b: &dyn Backend) -> Result<(), String> {
 fn backpressure_without_loss(b: &dyn Backend) -> Result<(), String> {
     // A queue of 2 and 2000 messages: the producer must wait for the consumer, many times.
     let l = link(b, "conf-pressure", 2)?;
-    let mut p = l.producer.publisher(&Topic::Window).map_err(|e| e.to_string())?;
+    let mut p = l
+        .producer
+        .publisher(&Topic::Window)
+        .map_err(|e| e.to_string())?;
     let n = 2000u64;
     let sent = std::thread::scope(|s| {
         let producer = s.spawn(move || -> Result<(), String> {
@@ -177,7 +186,10 @@ fn backpressure_without_loss(b: &dyn Backend) -> Result<(), String> {
 
 fn end_after_all_data(b: &dyn Backend) -> Result<(), String> {
     let l = link(b, "conf-end", 4096)?;
-    let mut p = l.producer.publisher(&Topic::Window).map_err(|e| e.to_string())?;
+    let mut p = l
+        .producer
+        .publisher(&Topic::Window)
+        .map_err(|e| e.to_string())?;
     for seq in 0..500 {
         publish(p.as_mut(), "a", seq)?;
     }
@@ -214,7 +226,9 @@ fn receipts(b: &dyn Backend) -> Result<(), String> {
     // The ghost never confirms: only it is named, after a short wait.
     let missing = with_ghost.wait(Duration::from_millis(300));
     if missing != ["ghost"] {
-        return Err(format!("missing receipts {missing:?}, expected [\"ghost\"]"));
+        return Err(format!(
+            "missing receipts {missing:?}, expected [\"ghost\"]"
+        ));
     }
     Ok(())
 }
@@ -252,7 +266,13 @@ impl<B: Backend> Backend for Lossy<B> {
     }
     fn pair(&self, site: &str) -> (Box<dyn Bus>, Box<dyn Bus>) {
         let (c, p) = self.0.pair(site);
-        (c, Box::new(Wrapped { inner: p, lossy: true }))
+        (
+            c,
+            Box::new(Wrapped {
+                inner: p,
+                lossy: true,
+            }),
+        )
     }
 }
 
@@ -262,7 +282,13 @@ impl<B: Backend> Backend for Reordering<B> {
     }
     fn pair(&self, site: &str) -> (Box<dyn Bus>, Box<dyn Bus>) {
         let (c, p) = self.0.pair(site);
-        (c, Box::new(Wrapped { inner: p, lossy: false }))
+        (
+            c,
+            Box::new(Wrapped {
+                inner: p,
+                lossy: false,
+            }),
+        )
     }
 }
 

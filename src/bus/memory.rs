@@ -263,7 +263,7 @@ impl Publish for MemoryPublisher {
             let _ = q.send(Delivery::Data {
                 input,
                 vehicle: vehicle.to_string(),
-                payload: Payload::Value(msg.to_owned()),
+                payload: Payload::Value(Box::new(msg.to_owned())),
             });
         }
         Ok(())

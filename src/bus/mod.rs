@@ -152,8 +152,8 @@ pub enum BusError {
 pub enum Payload {
     /// The wire JSON of `schemas/wire/`.
     Json(Vec<u8>),
-    /// A value handed over in memory.
-    Value(AnyMessage),
+    /// A value handed over in memory (boxed: a prediction is large, JSON bytes are not).
+    Value(Box<AnyMessage>),
 }
 
 impl Payload {
@@ -161,10 +161,13 @@ impl Payload {
     pub fn decode<M: Data>(self) -> Result<M, MsgError> {
         match self {
             Payload::Json(bytes) => M::decode(&bytes),
-            Payload::Value(v) => M::from_any(v).map_err(|other| MsgError::Malformed {
-                schema: M::SCHEMA,
-                why: format!("a {} message", other.schema()),
-            }),
+            Payload::Value(v) => {
+                let schema = v.schema();
+                M::from_any(*v).ok_or_else(|| MsgError::Malformed {
+                    schema: M::SCHEMA,
+                    why: format!("a {schema} message"),
+                })
+            }
         }
     }
 }

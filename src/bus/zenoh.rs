@@ -314,8 +314,7 @@ impl Bus for ZenohBus {
         consumers: BTreeSet<String>,
     ) -> Result<Box<dyn Receipts>, BusError> {
         let key = topic::done_all(&self.site, producer);
-        let receipts =
-            declare_handshake(&self.session, key, "end of stream receipt subscriber")?;
+        let receipts = declare_handshake(&self.session, key, "end of stream receipt subscriber")?;
         Ok(Box::new(Drain {
             producer: producer.to_string(),
             consumers,

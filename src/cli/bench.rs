@@ -267,7 +267,15 @@ fn bench_gan(
         let per_window = median_per_item(repeat, 1024, || {
             buf.clear();
             for i in 0..1024u64 {
-                touchdown::predict::gan::window_noise_into(&mut buf, 0, "bench", i, k, g.noise_dim, design);
+                touchdown::predict::gan::window_noise_into(
+                    &mut buf,
+                    0,
+                    "bench",
+                    i,
+                    k,
+                    g.noise_dim,
+                    design,
+                );
             }
             std::hint::black_box(&buf);
             Ok::<_, std::convert::Infallible>(())

@@ -37,7 +37,9 @@ pub fn execute(args: EvalArgs) -> Result<()> {
                 let path = gmr_model
                     .as_deref()
                     .context("--model gmr needs --gmr-model FILE")?;
-                predictors.push(Box::new(touchdown::predict::gmr::model::GmrModel::load(path)?));
+                predictors.push(Box::new(touchdown::predict::gmr::model::GmrModel::load(
+                    path,
+                )?));
             }
             EvalModel::Gan | EvalModel::Process | EvalModel::Floor => {}
         }
@@ -77,7 +79,10 @@ pub fn execute(args: EvalArgs) -> Result<()> {
                     let mut sets: Vec<(String, Vec<_>)> = vec![
                         (
                             "truth".into(),
-                            trajs.iter().map(|t| touchdown::core::trajectory::split(t).1).collect(),
+                            trajs
+                                .iter()
+                                .map(|t| touchdown::core::trajectory::split(t).1)
+                                .collect(),
                         ),
                         (format!("gan (mean of {k})"), ge.mean.clone()),
                         ("gan (1 sample)".into(), ge.single.clone()),
@@ -92,8 +97,9 @@ pub fn execute(args: EvalArgs) -> Result<()> {
                         ));
                     }
                     if let Some(d) = disc.as_mut() {
-                        scores =
-                            Some(touchdown::offline::eval::score_table(path, &trajs, &sets, d)?);
+                        scores = Some(touchdown::offline::eval::score_table(
+                            path, &trajs, &sets, d,
+                        )?);
                     }
                     evals.extend(ge.columns);
                 }
@@ -126,7 +132,11 @@ pub fn execute(args: EvalArgs) -> Result<()> {
                 bail!("--floor-samples must be >= 1");
             }
             let p = process_for("floor")?;
-            evals.push(touchdown::offline::eval::evaluate_floor(&trajs, &p, floor_samples));
+            evals.push(touchdown::offline::eval::evaluate_floor(
+                &trajs,
+                &p,
+                floor_samples,
+            ));
         }
         if paper {
             evals.extend(
@@ -134,7 +144,15 @@ pub fn execute(args: EvalArgs) -> Result<()> {
                     .context("--paper: the path names none of vertical, linear, real")?,
             );
         }
-        render(format, path, n, &evals, &coverage, scores.as_deref(), floor_name.as_deref())?;
+        render(
+            format,
+            path,
+            n,
+            &evals,
+            &coverage,
+            scores.as_deref(),
+            floor_name.as_deref(),
+        )?;
     }
     Ok(())
 }

@@ -42,4 +42,3 @@ pub fn execute(cli: Cli) -> Result<()> {
         Command::Flights { what } => flights::execute(what),
     }
 }
-

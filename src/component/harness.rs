@@ -25,7 +25,7 @@ impl Driven {
     pub fn messages<M: crate::core::msg::Data>(&self) -> Vec<M> {
         self.output
             .iter()
-            .filter_map(|(_, m)| M::from_any(m.clone()).ok())
+            .filter_map(|(_, m)| M::from_any(m.clone()))
             .collect()
     }
 }
@@ -85,12 +85,9 @@ pub fn drive(
             }
             p.end(FEEDER)?;
         }
-        let got = runner.join().unwrap_or_else(|_| {
-            (
-                Err(ComponentError::Panicked),
-                Counters::default(),
-            )
-        });
+        let got = runner
+            .join()
+            .unwrap_or_else(|_| (Err(ComponentError::Panicked), Counters::default()));
         Ok::<_, BusError>(got)
     })?;
     drop(stop_tx);
@@ -103,7 +100,7 @@ pub fn drive(
                 vehicle, payload, ..
             } => {
                 if let crate::bus::Payload::Value(m) = payload {
-                    out.push((vehicle, m));
+                    out.push((vehicle, *m));
                 }
             }
             Delivery::End { .. } => break,

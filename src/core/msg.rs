@@ -287,8 +287,8 @@ impl Outgoing<'_> {
 /// The four data messages (not the control ones): what components send and receive.
 pub trait Data: Message + Clone {
     fn outgoing(&self) -> Outgoing<'_>;
-    /// The message if `m` is one of this type, else `m` back.
-    fn from_any(m: AnyMessage) -> Result<Self, AnyMessage>;
+    /// The message if `m` is one of this type.
+    fn from_any(m: AnyMessage) -> Option<Self>;
 }
 
 macro_rules! data {
@@ -297,10 +297,10 @@ macro_rules! data {
             fn outgoing(&self) -> Outgoing<'_> {
                 Outgoing::$t(self)
             }
-            fn from_any(m: AnyMessage) -> Result<Self, AnyMessage> {
+            fn from_any(m: AnyMessage) -> Option<Self> {
                 match m {
-                    AnyMessage::$t(v) => Ok(v),
-                    other => Err(other),
+                    AnyMessage::$t(v) => Some(v),
+                    _ => None,
                 }
             }
         }

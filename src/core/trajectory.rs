@@ -63,7 +63,6 @@ pub fn median_of(samples: &[[Point; HORIZON]]) -> [Point; HORIZON] {
     })
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -95,7 +94,10 @@ mod tests {
             .collect();
         let m = median_of(&samples);
         let cost = |c: [f64; 3], t: usize| -> f64 {
-            samples.iter().map(|s| crate::core::stats::dist(&s[t], &c)).sum()
+            samples
+                .iter()
+                .map(|s| crate::core::stats::dist(&s[t], &c))
+                .sum()
         };
         assert!(m[0][0] < 3.0, "median {:?} dragged by the outlier", m[0]);
         assert!((m[1][0] - 1.0).abs() < 1e-6, "{:?}", m[1]);

@@ -235,4 +235,3 @@ pub fn write_flights_parquet(path: &Path, flights: &[LoggedFlight]) -> Result<()
     w.close().map_err(|e| file_err(path, e))?;
     Ok(())
 }
-

@@ -347,7 +347,15 @@ pub fn evaluate_gan(
     evaluate_samples("gan", trajs, k, |first, obs| {
         let mut z: Vec<f32> = Vec::with_capacity(obs.len() * k * d);
         for i in 0..obs.len() {
-            crate::predict::gan::window_noise_into(&mut z, seed, "eval", (first + i) as u64, k, d, design);
+            crate::predict::gan::window_noise_into(
+                &mut z,
+                seed,
+                "eval",
+                (first + i) as u64,
+                k,
+                d,
+                design,
+            );
         }
         g.predict(obs, &z, k)
     })
@@ -355,7 +363,11 @@ pub fn evaluate_gan(
 
 /// The simulated sets' generating process (see [`crate::predict::process`]): its mean of many samples is
 /// the floor, and its coverage the calibrated reference.
-pub fn evaluate_process(trajs: &[Trajectory], p: &crate::predict::process::Process, k: usize) -> GanEval {
+pub fn evaluate_process(
+    trajs: &[Trajectory],
+    p: &crate::predict::process::Process,
+    k: usize,
+) -> GanEval {
     let r: Result<GanEval, std::convert::Infallible> =
         evaluate_samples("process", trajs, k, |first, obs| {
             Ok(obs
@@ -374,7 +386,11 @@ pub fn evaluate_process(trajs: &[Trajectory], p: &crate::predict::process::Proce
 /// generating process, the best point prediction under per-point
 /// displacement error. Its errors on a finite set are themselves a draw, so another model can
 /// beat it at a point by chance; the paired table shows by how much.
-pub fn evaluate_floor(trajs: &[Trajectory], p: &crate::predict::process::Process, k: usize) -> ModelEval {
+pub fn evaluate_floor(
+    trajs: &[Trajectory],
+    p: &crate::predict::process::Process,
+    k: usize,
+) -> ModelEval {
     let preds: Vec<[Point; HORIZON]> = trajs
         .iter()
         .enumerate()
@@ -485,8 +501,9 @@ mod process_tests {
                 k + 1
             );
         }
-        let gmr = crate::predict::gmr::model::GmrModel::load(&root.join("models/gmr-vertical/gmr.json"))
-            .expect("shipped GMR");
+        let gmr =
+            crate::predict::gmr::model::GmrModel::load(&root.join("models/gmr-vertical/gmr.json"))
+                .expect("shipped GMR");
         let g = crate::offline::eval::evaluate(&trajs, &gmr);
         let beaten: Vec<usize> = (0..HORIZON)
             .filter(|&k| g.per_point[k].mean < floor.per_point[k].mean)

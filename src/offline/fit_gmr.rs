@@ -8,11 +8,11 @@ use nalgebra::DMatrix;
 use crate::core::msg::HORIZON;
 use crate::offline::eval::evaluate;
 use crate::offline::labelled::Labelled;
+use crate::predict::Predictor;
 use crate::predict::cv::Cv;
 use crate::predict::gmr::GmrError;
 use crate::predict::gmr::fit::{FitConfig, fit, log_likelihood};
 use crate::predict::gmr::model::{Convention, FORMAT, GmrFile, GmrModel, ModelError, Training};
-use crate::predict::Predictor;
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum Components {

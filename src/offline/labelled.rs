@@ -234,7 +234,11 @@ mod tests {
             assert_eq!(back(&val), indices(&c["val"]), "{name}");
             let distinct: BTreeSet<&String> = flights.iter().collect();
             let want: Vec<String> = strings(&c["distinct"]);
-            assert_eq!(distinct.into_iter().cloned().collect::<Vec<_>>(), want, "{name}");
+            assert_eq!(
+                distinct.into_iter().cloned().collect::<Vec<_>>(),
+                want,
+                "{name}"
+            );
             let n_val = c["n_val"].as_u64().expect("n_val") as usize;
             assert_eq!(val_flights.len(), n_val.min(want.len()), "{name}");
         }

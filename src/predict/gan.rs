@@ -435,7 +435,14 @@ mod tests {
         assert_ne!(z, window_noise(7, "uas-2", 3, 5, 4, lhs));
         assert_ne!(
             z,
-            window_noise(7, "uas-1", 3, 5, 4, crate::core::sampling::Design::Antithetic)
+            window_noise(
+                7,
+                "uas-1",
+                3,
+                5,
+                4,
+                crate::core::sampling::Design::Antithetic
+            )
         );
         for pair in [0, 2] {
             for i in 0..4 {

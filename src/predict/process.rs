@@ -52,7 +52,8 @@ impl Process {
         let samples: Vec<[Point; HORIZON]> = noise
             .chunks(D)
             .map(|u| {
-                let mut f = SimFlight::resume(self.kind, obs[0], obs[HORIZON - 1], HORIZON as u32 - 1);
+                let mut f =
+                    SimFlight::resume(self.kind, obs[0], obs[HORIZON - 1], HORIZON as u32 - 1);
                 std::array::from_fn(|t| f.step_with([u[3 * t], u[3 * t + 1], u[3 * t + 2]]))
             })
             .collect();

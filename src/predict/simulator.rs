@@ -140,7 +140,8 @@ mod tests {
     /// Replays the process on the paper's files: every transition must be explained by
     /// per-axis noise in [-7.5, 7.5] after the documented velocity rule.
     fn check_file(kind: Kind, path: &str) {
-        let Ok(trajs) = crate::formats::window_file::read_windows(std::path::Path::new(path)) else {
+        let Ok(trajs) = crate::formats::window_file::read_windows(std::path::Path::new(path))
+        else {
             panic!("cannot read {path}; tests need ../shared/data");
         };
         // The paper's val files have 300 windows: an empty or short file must fail, not pass.
@@ -167,7 +168,10 @@ mod tests {
             }
         }
         // Most transitions are unclipped: 300 windows x 19 steps x 2 axes = 11,400 at most.
-        assert!(checked > 5_000, "{path}: only {checked} transitions checked");
+        assert!(
+            checked > 5_000,
+            "{path}: only {checked} transitions checked"
+        );
         assert!(
             worst <= 7.5 + 1e-3,
             "{path}: a transition needs noise {worst}"

@@ -17,8 +17,8 @@ use parquet::file::properties::WriterProperties;
 use serde::Deserialize;
 use tracing::{debug, info};
 
-use crate::bus::Topic;
 use crate::bus::Payload;
+use crate::bus::Topic;
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::msg::{Data, Position, Prediction, Score, Window};
 use crate::formats::message_tables::Row;
@@ -130,7 +130,10 @@ fn writable(dir: &Path) -> Result<(), BuildError> {
         )));
     }
     if meta.permissions().readonly() {
-        return Err(bad(format!("cannot write: {} is read-only", existing.display())));
+        return Err(bad(format!(
+            "cannot write: {} is read-only",
+            existing.display()
+        )));
     }
     Ok(())
 }
@@ -479,14 +482,23 @@ mod tests {
         let msgs = vec![
             (
                 inputs[0].clone(),
-                positions.iter().map(|p| ("v".to_string(), AnyMessage::Position(p.clone()))).collect(),
+                positions
+                    .iter()
+                    .map(|p| ("v".to_string(), AnyMessage::Position(p.clone())))
+                    .collect(),
             ),
-            (inputs[1].clone(), vec![("v".to_string(), AnyMessage::Window(window.clone()))]),
+            (
+                inputs[1].clone(),
+                vec![("v".to_string(), AnyMessage::Window(window.clone()))],
+            ),
             (
                 inputs[2].clone(),
                 vec![("v".to_string(), AnyMessage::Prediction(prediction.clone()))],
             ),
-            (inputs[3].clone(), vec![("v".to_string(), AnyMessage::Score(score.clone()))]),
+            (
+                inputs[3].clone(),
+                vec![("v".to_string(), AnyMessage::Score(score.clone()))],
+            ),
         ];
         let d = drive(Box::new(sink), "s", &msgs, None, 2).unwrap();
         if let Err(e) = &d.result {

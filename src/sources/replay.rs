@@ -173,13 +173,21 @@ mod tests {
             .collect();
         // Due at (t - t_first of its flight): b 0, a 0 (a tie goes to the flight seen first),
         // a 0.1, b 0.2, a 0.3.
-        let want = [("b", 0, 1.0), ("a", 0, 0.0), ("a", 1, 3.0), ("b", 1, 2.0), ("a", 2, 4.0)];
-        assert_eq!(
-            got,
-            want.map(|(v, s, x)| (v.to_string(), s, x)).to_vec()
-        );
+        let want = [
+            ("b", 0, 1.0),
+            ("a", 0, 0.0),
+            ("a", 1, 3.0),
+            ("b", 1, 2.0),
+            ("a", 2, 4.0),
+        ];
+        assert_eq!(got, want.map(|(v, s, x)| (v.to_string(), s, x)).to_vec());
         assert_eq!(d.counters.sent, 5);
-        assert_eq!(d.counters.dropped.values().sum::<u64>(), 1, "{:?}", d.counters.dropped);
+        assert_eq!(
+            d.counters.dropped.values().sum::<u64>(),
+            1,
+            "{:?}",
+            d.counters.dropped
+        );
     }
 
     #[test]

@@ -112,7 +112,9 @@ mod tests {
     /// by the baseline's math; a non-finite window counted, not answered.
     #[test]
     fn answers_each_window_and_counts_the_ones_it_cannot() {
-        let out = Topic::Prediction { model: "base".into() };
+        let out = Topic::Prediction {
+            model: "base".into(),
+        };
         let cx = BuildCx {
             base_dir: Path::new("."),
             site: "t",
@@ -129,7 +131,14 @@ mod tests {
             .into_iter()
             .map(|w| ("v".to_string(), AnyMessage::Window(w)))
             .collect();
-        let d = drive(Box::new(stage), "t", &[(Topic::Window, msgs)], Some(&out), 2).unwrap();
+        let d = drive(
+            Box::new(stage),
+            "t",
+            &[(Topic::Window, msgs)],
+            Some(&out),
+            2,
+        )
+        .unwrap();
         if let Err(e) = &d.result {
             panic!("the component failed: {e}");
         }

@@ -110,10 +110,7 @@ impl GanStage {
                 self.cfg.noise,
             );
         }
-        let out = self
-            .generator
-            .predict(&obs, &z, k)
-            ?;
+        let out = self.generator.predict(&obs, &z, k)?;
         let now = now_ns();
         for (w, s) in batch.drain(..).zip(out) {
             let p = Prediction {
@@ -196,7 +193,11 @@ mod tests {
             dt: 0.1,
             max_gap: 0.5,
             points: std::array::from_fn(|k| {
-                [0.4 - 0.02 * k as f64, 0.1 * seq as f64, 1.0 - 0.06 * k as f64]
+                [
+                    0.4 - 0.02 * k as f64,
+                    0.1 * seq as f64,
+                    1.0 - 0.06 * k as f64,
+                ]
             }),
             t_last_ns: seq as i64,
             seq,
@@ -223,7 +224,9 @@ mod tests {
     fn answers_every_window_with_its_seeded_samples() {
         let cfg: GanConfig =
             toml::from_str("model = \"models/gan-demo\"\nsamples = 6\nmax_batch = 3").unwrap();
-        let out = Topic::Prediction { model: "gan".into() };
+        let out = Topic::Prediction {
+            model: "gan".into(),
+        };
         let stage = cfg.build(&cx(&out, 0.1)).expect("build");
         let mut ws: Vec<Window> = (0..7)
             .map(|i| window(if i % 2 == 0 { "a" } else { "b" }, i))
@@ -235,20 +238,37 @@ mod tests {
             .iter()
             .map(|w| (w.vehicle.clone(), AnyMessage::Window(w.clone())))
             .collect();
-        let d = drive(Box::new(stage), "t", &[(Topic::Window, msgs)], Some(&out), 2).unwrap();
+        let d = drive(
+            Box::new(stage),
+            "t",
+            &[(Topic::Window, msgs)],
+            Some(&out),
+            2,
+        )
+        .unwrap();
         if let Err(e) = &d.result {
             panic!("the component failed: {e}");
         }
         let preds = d.messages::<Prediction>();
         assert_eq!(preds.len(), 7);
         assert_eq!(d.counters.dropped.get("non_finite"), Some(&1));
-        let mut g =
-            Generator::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gan-demo"), 1)
-                .unwrap();
+        let mut g = Generator::open(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gan-demo"),
+            1,
+        )
+        .unwrap();
         for p in &preds {
             let w = window(&p.vehicle, p.window_seq);
             let mut z = Vec::new();
-            window_noise_into(&mut z, 0, &w.vehicle, w.seq, 6, g.noise_dim, Design::default());
+            window_noise_into(
+                &mut z,
+                0,
+                &w.vehicle,
+                w.seq,
+                6,
+                g.noise_dim,
+                Design::default(),
+            );
             let want = g.predict(&[w.points], &z, 6).unwrap().remove(0);
             assert_eq!(p.points, want.mean);
             assert_eq!(p.samples.as_deref(), Some(want.samples.as_slice()));
@@ -258,7 +278,9 @@ mod tests {
     #[test]
     fn a_model_of_another_dt_is_refused_and_a_missing_one_named() {
         let cfg: GanConfig = toml::from_str("model = \"models/gan-demo\"").unwrap();
-        let out = Topic::Prediction { model: "gan".into() };
+        let out = Topic::Prediction {
+            model: "gan".into(),
+        };
         assert!(matches!(
             cfg.build(&cx(&out, 0.2)),
             Err(BuildError::DtMismatch { .. })

@@ -14,9 +14,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 use tracing::info;
 
-use crate::predict::gmr::model::GmrModel;
-use crate::core::msg::{Prediction, Window, now_ns};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
+use crate::core::msg::{Prediction, Window, now_ns};
+use crate::predict::gmr::model::GmrModel;
 use crate::stages::prediction::{check_dt, prediction_model, refuse, window_dt};
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -162,20 +162,33 @@ mod tests {
     /// each window it can answer; a window of another dt is counted, not answered.
     #[test]
     fn answers_with_the_models_mean_and_covariance() {
-        let out = Topic::Prediction { model: "gmr".into() };
+        let out = Topic::Prediction {
+            model: "gmr".into(),
+        };
         let stage = config().build(&cx(&out, 0.1)).expect("build");
-        let model = GmrModel::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gmr-demo/gmr.json"))
-            .expect("model");
+        let model =
+            GmrModel::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gmr-demo/gmr.json"))
+                .expect("model");
         let msgs = [window(0, 0.1), window(1, 0.2), window(2, 0.1)]
             .into_iter()
             .map(|w| ("v".to_string(), AnyMessage::Window(w)))
             .collect();
-        let d = drive(Box::new(stage), "t", &[(Topic::Window, msgs)], Some(&out), 1).unwrap();
+        let d = drive(
+            Box::new(stage),
+            "t",
+            &[(Topic::Window, msgs)],
+            Some(&out),
+            1,
+        )
+        .unwrap();
         if let Err(e) = &d.result {
             panic!("the component failed: {e}");
         }
         let preds = d.messages::<Prediction>();
-        assert_eq!(preds.iter().map(|p| p.window_seq).collect::<Vec<_>>(), [0, 2]);
+        assert_eq!(
+            preds.iter().map(|p| p.window_seq).collect::<Vec<_>>(),
+            [0, 2]
+        );
         for p in &preds {
             assert_eq!(p.points, model.predict(&window(p.window_seq, 0.1).points));
             assert_eq!(p.cov.as_ref().map(Vec::len), Some(HORIZON));
@@ -187,7 +200,9 @@ mod tests {
     /// A model of another dt than the window stage's is refused at build, as one typed error.
     #[test]
     fn a_model_of_another_dt_is_refused_at_build() {
-        let out = Topic::Prediction { model: "gmr".into() };
+        let out = Topic::Prediction {
+            model: "gmr".into(),
+        };
         match config().build(&cx(&out, 0.2)) {
             Err(BuildError::DtMismatch {
                 model_dt, stage_dt, ..

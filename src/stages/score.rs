@@ -17,10 +17,10 @@ use serde::Deserialize;
 use tracing::info;
 
 use crate::bus::Topic;
-use crate::predict::gan::Discriminator;
+use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::msg::{HORIZON, Point, Prediction, Score, Window, now_ns};
 use crate::core::resample::secs_to_ns;
-use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
+use crate::predict::gan::Discriminator;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -210,8 +210,7 @@ impl ScoreStage {
         let jobs = std::mem::take(&mut self.batch);
         let scores = self
             .model
-            .score(jobs.iter().map(|j| (&j.window.points, &j.future)))
-            ?;
+            .score(jobs.iter().map(|j| (&j.window.points, &j.future)))?;
         let now = now_ns();
         for (j, s) in jobs.into_iter().zip(scores) {
             let msg = Score {
@@ -324,7 +323,9 @@ mod tests {
             window_seq: seq,
             t_last_ns: w.t_last_ns,
             dt: 0.1,
-            points: std::array::from_fn(|k| [w.points[9][0], 0.0, w.points[9][2] - 0.01 * k as f64]),
+            points: std::array::from_fn(|k| {
+                [w.points[9][0], 0.0, w.points[9][2] - 0.01 * k as f64]
+            }),
             samples: None,
             cov: None,
             window_created_ns: w.created_ns,
@@ -339,11 +340,9 @@ mod tests {
     #[test]
     fn pairs_predictions_with_their_windows_and_the_real_future() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let cfg: ScoreConfig = toml::from_str("model = \"models/gan-demo\"\nmax_batch = 4").unwrap();
-        let inputs = [
-            Topic::Window,
-            Topic::Prediction { model: "cv".into() },
-        ];
+        let cfg: ScoreConfig =
+            toml::from_str("model = \"models/gan-demo\"\nmax_batch = 4").unwrap();
+        let inputs = [Topic::Window, Topic::Prediction { model: "cv".into() }];
         let cx = BuildCx {
             base_dir: root,
             site: "t",
@@ -375,8 +374,16 @@ mod tests {
             panic!("the component failed: {e}");
         }
         let scores = d.messages::<Score>();
-        let truth: Vec<u64> = scores.iter().filter(|s| s.model == "truth").map(|s| s.window_seq).collect();
-        let cv: Vec<u64> = scores.iter().filter(|s| s.model == "cv").map(|s| s.window_seq).collect();
+        let truth: Vec<u64> = scores
+            .iter()
+            .filter(|s| s.model == "truth")
+            .map(|s| s.window_seq)
+            .collect();
+        let cv: Vec<u64> = scores
+            .iter()
+            .filter(|s| s.model == "cv")
+            .map(|s| s.window_seq)
+            .collect();
         assert_eq!(truth, [0, 1, 2, 3]); // windows 10..13 exist: the futures of 0..3
         let mut cv_sorted = cv.clone();
         cv_sorted.sort();
@@ -391,7 +398,13 @@ mod tests {
                 prediction(s.window_seq, "cv").points
             };
             let want = disc.score([(&w.points, &future)].into_iter()).unwrap()[0];
-            assert!((s.score - want).abs() < 1e-6, "{} {}: {} vs {want}", s.model, s.window_seq, s.score);
+            assert!(
+                (s.score - want).abs() < 1e-6,
+                "{} {}: {} vs {want}",
+                s.model,
+                s.window_seq,
+                s.score
+            );
             assert_eq!(s.window_created_ns, 11);
         }
     }

@@ -108,23 +108,40 @@ mod tests {
         };
         let stage = cfg.build(&cx).expect("build");
         let mut msgs: Vec<(String, AnyMessage)> = (0..=40)
-            .map(|i| ("a".to_string(), AnyMessage::Position(pos("a", i as f64 * 0.05))))
+            .map(|i| {
+                (
+                    "a".to_string(),
+                    AnyMessage::Position(pos("a", i as f64 * 0.05)),
+                )
+            })
             .collect();
         msgs.insert(5, ("a".into(), AnyMessage::Position(pos("b", 0.3))));
-        msgs.insert(6, ("a".into(), AnyMessage::Score(crate::core::msg::Score {
-            site: "t".into(),
-            vehicle: "a".into(),
-            model: "m".into(),
-            scorer: "s".into(),
-            window_seq: 0,
-            t_last_ns: 0,
-            score: 0.0,
-            window_created_ns: 0,
-            scored_ns: 0,
-        })));
+        msgs.insert(
+            6,
+            (
+                "a".into(),
+                AnyMessage::Score(crate::core::msg::Score {
+                    site: "t".into(),
+                    vehicle: "a".into(),
+                    model: "m".into(),
+                    scorer: "s".into(),
+                    window_seq: 0,
+                    t_last_ns: 0,
+                    score: 0.0,
+                    window_created_ns: 0,
+                    scored_ns: 0,
+                }),
+            ),
+        );
         msgs.push(("a".into(), AnyMessage::Position(pos("a", 1.0))));
-        let d = drive(Box::new(stage), "t", &[(Topic::Position, msgs)], Some(&Topic::Window), 2)
-            .unwrap();
+        let d = drive(
+            Box::new(stage),
+            "t",
+            &[(Topic::Position, msgs)],
+            Some(&Topic::Window),
+            2,
+        )
+        .unwrap();
         if let Err(e) = &d.result {
             panic!("the component failed: {e}");
         }

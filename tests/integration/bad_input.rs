@@ -9,8 +9,8 @@ use std::time::Duration;
 use common::{Guard, bin, free_port, root};
 use touchdown::bus::Topic;
 use touchdown::core::msg::{Message, Position, Window};
-use touchdown::pipeline::Pipeline;
 use touchdown::formats::message_tables::read_table;
+use touchdown::pipeline::Pipeline;
 
 fn pipeline_text(log: &std::path::Path, out: &std::path::Path) -> String {
     format!(
@@ -176,7 +176,11 @@ dir = "{o}"
         ),
     )
     .unwrap();
-    let got = Command::new(bin()).arg("check").arg(&file).output().unwrap();
+    let got = Command::new(bin())
+        .arg("check")
+        .arg(&file)
+        .output()
+        .unwrap();
     assert!(!got.status.success());
     let err = String::from_utf8_lossy(&got.stderr);
     let f = file.display();
@@ -191,7 +195,10 @@ dir = "{o}"
     ] {
         assert!(err.contains(&want), "missing {want:?} in:\n{err}");
     }
-    assert!(err.contains("no-such-log.csv") && err.contains("no-such-gan"), "{err}");
+    assert!(
+        err.contains("no-such-log.csv") && err.contains("no-such-gan"),
+        "{err}"
+    );
     // Each cause once.
     assert_eq!(err.matches("has dt = 0.1 s").count(), 1, "{err}");
     assert!(err.contains("4 problem(s)"), "{err}");
@@ -200,7 +207,11 @@ dir = "{o}"
     // A file without components names itself.
     let empty = dir.path().join("empty.toml");
     std::fs::write(&empty, "site = \"s\"\n").unwrap();
-    let got = Command::new(bin()).arg("check").arg(&empty).output().unwrap();
+    let got = Command::new(bin())
+        .arg("check")
+        .arg(&empty)
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&got.stderr);
     assert!(
         err.contains(&format!("{}:1:1: no components", empty.display())),
@@ -449,7 +460,11 @@ dir = "out"
             .stdout(Stdio::null())
             .stderr(Stdio::piped()),
     );
-    let stderr = sink.0.as_mut().and_then(|c| c.stderr.take()).expect("stderr");
+    let stderr = sink
+        .0
+        .as_mut()
+        .and_then(|c| c.stderr.take())
+        .expect("stderr");
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         for line in BufReader::new(stderr).lines().map_while(Result::ok) {

@@ -61,7 +61,12 @@ fn failures(b: &dyn Backend) -> Vec<String> {
 
 fn assert_conforms(b: &dyn Backend) {
     let f = failures(b);
-    assert!(f.is_empty(), "{} breaks the bus contract:\n{}", b.name(), f.join("\n"));
+    assert!(
+        f.is_empty(),
+        "{} breaks the bus contract:\n{}",
+        b.name(),
+        f.join("\n")
+    );
 }
 
 #[test]
@@ -82,11 +87,13 @@ fn the_suite_fails_a_lossy_backend() {
         "{f:?}"
     );
     assert!(
-        f.iter().any(|e| e.starts_with("back-pressure without loss")),
+        f.iter()
+            .any(|e| e.starts_with("back-pressure without loss")),
         "{f:?}"
     );
     assert!(
-        f.iter().any(|e| e.starts_with("end of stream after all data")),
+        f.iter()
+            .any(|e| e.starts_with("end of stream after all data")),
         "{f:?}"
     );
 }
@@ -95,7 +102,8 @@ fn the_suite_fails_a_lossy_backend() {
 fn the_suite_fails_a_reordering_backend() {
     let f = failures(&Reordering(Memory));
     assert!(
-        f.iter().any(|e| e.starts_with("back-pressure without loss")),
+        f.iter()
+            .any(|e| e.starts_with("back-pressure without loss")),
         "{f:?}"
     );
 }

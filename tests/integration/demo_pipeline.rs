@@ -4,11 +4,11 @@ use crate::common;
 
 use std::collections::{BTreeMap, HashMap};
 
-use touchdown::formats::flight_log::read_flights;
 use touchdown::core::msg::{HORIZON, Position, Prediction, Window};
+use touchdown::core::resample::secs_to_ns;
+use touchdown::formats::flight_log::read_flights;
 use touchdown::formats::message_tables::read_table;
 use touchdown::offline::report::compute;
-use touchdown::core::resample::secs_to_ns;
 
 /// Truth at time `g` from the raw flight, written independently of the resampler: linear
 /// interpolation between the samples around `g`, none across a gap longer than `max_gap`.

@@ -7,10 +7,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use touchdown::predict::gan::Generator;
 use touchdown::core::msg::{HORIZON, Prediction, Window};
-use touchdown::pipeline::Pipeline;
 use touchdown::formats::message_tables::read_table;
+use touchdown::pipeline::Pipeline;
+use touchdown::predict::gan::Generator;
 
 fn train_tiny(dir: &Path) -> PathBuf {
     let model = dir.join("model");
@@ -151,11 +151,13 @@ fn a_briefly_trained_gan_loads_in_rust_matches_pytorch_and_runs_as_a_stage() {
 
     // Offline evaluation: four columns (mean, median, one sample, minADE), and a coverage share
     // per step.
-    let trajs =
-        touchdown::formats::window_file::read_windows(&common::root().join("../shared/data/vertical/val.csv"))
-            .unwrap();
+    let trajs = touchdown::formats::window_file::read_windows(
+        &common::root().join("../shared/data/vertical/val.csv"),
+    )
+    .unwrap();
     let ge =
-        touchdown::offline::eval::evaluate_gan(&trajs[..40], &mut g, 20, 0, Default::default()).unwrap();
+        touchdown::offline::eval::evaluate_gan(&trajs[..40], &mut g, 20, 0, Default::default())
+            .unwrap();
     assert_eq!(ge.columns.len(), 4);
     assert_eq!(ge.coverage90.len(), HORIZON);
     assert!(ge.coverage90.iter().all(|c| (0.0..=1.0).contains(c)));

@@ -5,8 +5,8 @@
 
 use crate::common;
 
-use touchdown::predict::gan::{Discriminator, Generator};
 use touchdown::core::msg::{HORIZON, Point};
+use touchdown::predict::gan::{Discriminator, Generator};
 
 fn floats(v: &serde_json::Value) -> Vec<f64> {
     match v {
@@ -63,7 +63,11 @@ fn every_shipped_gan_matches_its_parity_file() {
         // One answer a window, each of one sample, and as many as the parity file recorded.
         assert!(!obs.is_empty(), "{name}: parity.json has no windows");
         assert_eq!(got.len(), obs.len(), "{name}: predictions");
-        assert_eq!(want.len(), obs.len() * HORIZON * 3, "{name}: recorded outputs");
+        assert_eq!(
+            want.len(),
+            obs.len() * HORIZON * 3,
+            "{name}: recorded outputs"
+        );
         assert!(got.iter().all(|s| s.samples.len() == 1), "{name}: samples");
         for (i, s) in got.iter().enumerate() {
             for t in 0..HORIZON {

@@ -153,12 +153,7 @@ fn an_alive_consumer_the_data_cannot_reach_is_named() {
         .await_routes(&Topic::Window, "window", &ids(&["gan"]), WAIT)
         .unwrap();
     let err = producer
-        .await_routes(
-            &Topic::Window,
-            "window",
-            &both,
-            Duration::from_millis(1500),
-        )
+        .await_routes(&Topic::Window, "window", &both, Duration::from_millis(1500))
         .unwrap_err();
     match &err {
         BusError::NoRoute { topic, missing, .. } => {
@@ -183,7 +178,10 @@ fn consumers_confirm_the_end_of_stream_before_the_producer_closes() {
     let site = "routes3";
     // Room for all of it: a full queue would hold the end of stream back (back-pressure).
     let l = linked(site, &Topic::Position, "replay", 256);
-    let drain = l.producer.receipts("replay", ids(&["sink", "gone"])).unwrap();
+    let drain = l
+        .producer
+        .receipts("replay", ids(&["sink", "gone"]))
+        .unwrap();
     let pos = position();
     let mut out = l.producer.publisher(&Topic::Position).unwrap();
     for _ in 0..100 {
