@@ -12,7 +12,6 @@ from collections import defaultdict
 
 import numpy as np
 import numpy.typing as npt
-
 from gmr import GMM
 
 

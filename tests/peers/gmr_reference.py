@@ -13,7 +13,6 @@ import sys
 from typing import Any
 
 import numpy as np
-
 from gmr import GMM
 
 
