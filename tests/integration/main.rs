@@ -10,6 +10,7 @@ mod demo_pipeline;
 mod gan_smoke;
 mod gmr_models;
 mod gmr_reference;
+mod moved_binary;
 mod multiprocess;
 mod onnx_runtime;
 mod peer_python;
