@@ -4,7 +4,9 @@
 use std::collections::BTreeSet;
 use std::time::Duration;
 
-use super::{Component, ComponentError, Counters, Io};
+use std::path::Path;
+
+use super::{BuildCx, Component, ComponentError, Counters, Io, UpstreamDt};
 use crate::bus::memory::Hub;
 use crate::bus::{Bus, BusError, Delivery, Topic};
 use crate::core::msg::{AnyMessage, Outgoing};
@@ -20,7 +22,34 @@ pub struct Driven {
     pub result: Result<(), ComponentError>,
 }
 
+/// The build context of one component under test: site `t`, id its type, relative paths from
+/// `base_dir`.
+pub fn cx<'a>(
+    base_dir: &'a Path,
+    type_name: &'a str,
+    inputs: &'a [Topic],
+    output: Option<&'a Topic>,
+    upstream_dt: UpstreamDt,
+) -> BuildCx<'a> {
+    BuildCx {
+        base_dir,
+        site: "t",
+        id: type_name,
+        type_name,
+        inputs,
+        output,
+        upstream_dt,
+    }
+}
+
 impl Driven {
+    /// Panics with the component's error if it failed.
+    pub fn assert_ran(&self) {
+        if let Err(e) = &self.result {
+            panic!("the component failed: {e}");
+        }
+    }
+
     /// The output messages of type `M`, in order.
     pub fn messages<M: crate::core::msg::Data>(&self) -> Vec<M> {
         self.output

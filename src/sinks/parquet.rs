@@ -408,20 +408,12 @@ impl Component for ParquetSink {
 mod tests {
     use super::*;
     use crate::component::UpstreamDt;
-    use crate::component::harness::drive;
+    use crate::component::harness::{self, drive};
     use crate::core::msg::{AnyMessage, HORIZON};
     use crate::formats::message_tables::read_table;
 
-    fn cx<'a>(inputs: &'a [Topic]) -> BuildCx<'a> {
-        BuildCx {
-            base_dir: Path::new("."),
-            site: "s",
-            id: "parquet",
-            type_name: "parquet",
-            inputs,
-            output: None,
-            upstream_dt: UpstreamDt::None,
-        }
+    fn sink_cx(inputs: &[Topic]) -> BuildCx<'_> {
+        harness::cx(Path::new("."), "parquet", inputs, None, UpstreamDt::None)
     }
 
     /// Over the in-memory bus (queue of 2): every message of every input is a row of its
@@ -439,7 +431,7 @@ mod tests {
             Topic::Prediction { model: "cv".into() },
             Topic::Score,
         ];
-        let sink = cfg.build(&cx(&inputs)).expect("build");
+        let sink = cfg.build(&sink_cx(&inputs)).expect("build");
         assert!(!out.exists(), "build created {}", out.display());
         let positions: Vec<Position> = (0..30).map(|i| pos(i, 1_700_000_000_000_000_000)).collect();
         let window = Window {
@@ -501,9 +493,7 @@ mod tests {
             ),
         ];
         let d = drive(Box::new(sink), "s", &msgs, None, 2).unwrap();
-        if let Err(e) = &d.result {
-            panic!("the component failed: {e}");
-        }
+        d.assert_ran();
         let mut back: Vec<Position> = read_table(&out).unwrap();
         back.sort_by_key(|p| p.seq);
         assert_eq!(back, positions);
@@ -517,7 +507,7 @@ mod tests {
         let under: ParquetConfig =
             toml::from_str(&format!("dir = {:?}", file.join("x").display().to_string())).unwrap();
         assert!(matches!(
-            under.build(&cx(&inputs)),
+            under.build(&sink_cx(&inputs)),
             Err(BuildError::File { .. })
         ));
     }

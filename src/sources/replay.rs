@@ -132,7 +132,7 @@ mod tests {
     use super::*;
     use crate::bus::Topic;
     use crate::component::UpstreamDt;
-    use crate::component::harness::drive;
+    use crate::component::harness::{cx, drive};
     use crate::formats::flight_log::{LoggedFlight, read_flights, write_flights_parquet};
 
     /// Over the in-memory bus, as fast as it is taken (queue of 1): every row of the log, the
@@ -152,20 +152,16 @@ mod tests {
             log.display().to_string()
         ))
         .unwrap();
-        let cx = BuildCx {
-            base_dir: Path::new("."),
-            site: "t",
-            id: "replay",
-            type_name: "replay",
-            inputs: &[],
-            output: Some(&Topic::Position),
-            upstream_dt: UpstreamDt::None,
-        };
+        let cx = cx(
+            Path::new("."),
+            "replay",
+            &[],
+            Some(&Topic::Position),
+            UpstreamDt::None,
+        );
         let src = cfg.build(&cx).expect("build");
         let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 1).unwrap();
-        if let Err(e) = &d.result {
-            panic!("the component failed: {e}");
-        }
+        d.assert_ran();
         let got: Vec<(String, u64, f64)> = d
             .messages::<Position>()
             .into_iter()

@@ -145,27 +145,23 @@ mod tests {
     use super::*;
     use crate::bus::Topic;
     use crate::component::UpstreamDt;
-    use crate::component::harness::drive;
+    use crate::component::harness::{cx, drive};
 
     fn run(seed: u64) -> Vec<Position> {
         let cfg: SimulateConfig = toml::from_str(&format!(
             "kind = \"vertical\"\nvehicles = 2\ncount = 3\nrate = 0\nseed = {seed}"
         ))
         .unwrap();
-        let cx = BuildCx {
-            base_dir: Path::new("."),
-            site: "t",
-            id: "sim",
-            type_name: "simulate",
-            inputs: &[],
-            output: Some(&Topic::Position),
-            upstream_dt: UpstreamDt::None,
-        };
+        let cx = cx(
+            Path::new("."),
+            "simulate",
+            &[],
+            Some(&Topic::Position),
+            UpstreamDt::None,
+        );
         let src = cfg.build(&cx).expect("build");
         let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 1).unwrap();
-        if let Err(e) = &d.result {
-            panic!("the component failed: {e}");
-        }
+        d.assert_ran();
         d.messages::<Position>()
     }
 

@@ -91,7 +91,7 @@ mod tests {
     use super::*;
     use crate::bus::Topic;
     use crate::component::UpstreamDt;
-    use crate::component::harness::drive;
+    use crate::component::harness::{cx, drive};
     use crate::core::msg::AnyMessage;
 
     fn window(seq: u64, x0: f64) -> Window {
@@ -115,15 +115,13 @@ mod tests {
         let out = Topic::Prediction {
             model: "base".into(),
         };
-        let cx = BuildCx {
-            base_dir: Path::new("."),
-            site: "t",
-            id: "cv",
-            type_name: "cv",
-            inputs: &[Topic::Window],
-            output: Some(&out),
-            upstream_dt: UpstreamDt::Known(0.1),
-        };
+        let cx = cx(
+            Path::new("."),
+            "cv",
+            &[Topic::Window],
+            Some(&out),
+            UpstreamDt::Known(0.1),
+        );
         let stage = CvConfig::default().build(&cx).expect("build");
         let mut bad = window(2, 0.0);
         bad.points[3][0] = f64::NAN;
@@ -139,9 +137,7 @@ mod tests {
             2,
         )
         .unwrap();
-        if let Err(e) = &d.result {
-            panic!("the component failed: {e}");
-        }
+        d.assert_ran();
         let preds = d.messages::<Prediction>();
         assert_eq!(
             preds.iter().map(|p| p.window_seq).collect::<Vec<_>>(),
@@ -159,15 +155,13 @@ mod tests {
 
     #[test]
     fn an_output_not_named_prediction_is_refused() {
-        let cx = BuildCx {
-            base_dir: Path::new("."),
-            site: "t",
-            id: "cv",
-            type_name: "cv",
-            inputs: &[Topic::Window],
-            output: Some(&Topic::Score),
-            upstream_dt: UpstreamDt::Known(0.1),
-        };
+        let cx = cx(
+            Path::new("."),
+            "cv",
+            &[Topic::Window],
+            Some(&Topic::Score),
+            UpstreamDt::Known(0.1),
+        );
         assert!(matches!(
             CvConfig::default().build(&cx),
             Err(BuildError::OutputNaming { .. })

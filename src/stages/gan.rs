@@ -182,7 +182,7 @@ mod tests {
     use super::*;
     use crate::bus::Topic;
     use crate::component::UpstreamDt;
-    use crate::component::harness::drive;
+    use crate::component::harness::{self, drive};
     use crate::core::msg::AnyMessage;
 
     fn window(vehicle: &str, seq: u64) -> Window {
@@ -205,16 +205,14 @@ mod tests {
         }
     }
 
-    fn cx<'a>(out: &'a Topic, dt: f64) -> BuildCx<'a> {
-        BuildCx {
-            base_dir: Path::new(env!("CARGO_MANIFEST_DIR")),
-            site: "t",
-            id: "gan",
-            type_name: "gan",
-            inputs: &[Topic::Window],
-            output: Some(out),
-            upstream_dt: UpstreamDt::Known(dt),
-        }
+    fn model_cx<'a>(out: &'a Topic, dt: f64) -> BuildCx<'a> {
+        harness::cx(
+            Path::new(env!("CARGO_MANIFEST_DIR")),
+            "gan",
+            &[Topic::Window],
+            Some(out),
+            UpstreamDt::Known(dt),
+        )
     }
 
     /// Over the in-memory bus, through ONNX Runtime: every window answered with its K samples
@@ -227,7 +225,7 @@ mod tests {
         let out = Topic::Prediction {
             model: "gan".into(),
         };
-        let stage = cfg.build(&cx(&out, 0.1)).expect("build");
+        let stage = cfg.build(&model_cx(&out, 0.1)).expect("build");
         let mut ws: Vec<Window> = (0..7)
             .map(|i| window(if i % 2 == 0 { "a" } else { "b" }, i))
             .collect();
@@ -246,9 +244,7 @@ mod tests {
             2,
         )
         .unwrap();
-        if let Err(e) = &d.result {
-            panic!("the component failed: {e}");
-        }
+        d.assert_ran();
         let preds = d.messages::<Prediction>();
         assert_eq!(preds.len(), 7);
         assert_eq!(d.counters.dropped.get("non_finite"), Some(&1));
@@ -282,11 +278,11 @@ mod tests {
             model: "gan".into(),
         };
         assert!(matches!(
-            cfg.build(&cx(&out, 0.2)),
+            cfg.build(&model_cx(&out, 0.2)),
             Err(BuildError::DtMismatch { .. })
         ));
         let missing: GanConfig = toml::from_str("model = \"models/no-such-model\"").unwrap();
-        match missing.build(&cx(&out, 0.1)) {
+        match missing.build(&model_cx(&out, 0.1)) {
             Err(BuildError::ModelInterface(e)) => {
                 assert!(e.to_string().contains("no-such-model"), "{e}")
             }

@@ -124,7 +124,7 @@ mod tests {
     use super::*;
     use crate::bus::Topic;
     use crate::component::UpstreamDt;
-    use crate::component::harness::drive;
+    use crate::component::harness::{self, drive};
     use crate::core::msg::{AnyMessage, HORIZON};
     use crate::stages::prediction::refuse;
 
@@ -146,16 +146,14 @@ mod tests {
         toml::from_str(r#"model = "models/gmr-demo/gmr.json""#).expect("config")
     }
 
-    fn cx<'a>(out: &'a Topic, dt: f64) -> BuildCx<'a> {
-        BuildCx {
-            base_dir: Path::new(env!("CARGO_MANIFEST_DIR")),
-            site: "t",
-            id: "gmr",
-            type_name: "gmr",
-            inputs: &[Topic::Window],
-            output: Some(out),
-            upstream_dt: UpstreamDt::Known(dt),
-        }
+    fn model_cx<'a>(out: &'a Topic, dt: f64) -> BuildCx<'a> {
+        harness::cx(
+            Path::new(env!("CARGO_MANIFEST_DIR")),
+            "gmr",
+            &[Topic::Window],
+            Some(out),
+            UpstreamDt::Known(dt),
+        )
     }
 
     /// Over the in-memory bus: the shipped demo model's conditional mean and covariances for
@@ -165,7 +163,7 @@ mod tests {
         let out = Topic::Prediction {
             model: "gmr".into(),
         };
-        let stage = config().build(&cx(&out, 0.1)).expect("build");
+        let stage = config().build(&model_cx(&out, 0.1)).expect("build");
         let model =
             GmrModel::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gmr-demo/gmr.json"))
                 .expect("model");
@@ -181,9 +179,7 @@ mod tests {
             1,
         )
         .unwrap();
-        if let Err(e) = &d.result {
-            panic!("the component failed: {e}");
-        }
+        d.assert_ran();
         let preds = d.messages::<Prediction>();
         assert_eq!(
             preds.iter().map(|p| p.window_seq).collect::<Vec<_>>(),
@@ -203,7 +199,7 @@ mod tests {
         let out = Topic::Prediction {
             model: "gmr".into(),
         };
-        match config().build(&cx(&out, 0.2)) {
+        match config().build(&model_cx(&out, 0.2)) {
             Err(BuildError::DtMismatch {
                 model_dt, stage_dt, ..
             }) => assert_eq!((model_dt, stage_dt), (0.1, 0.2)),

@@ -289,7 +289,7 @@ mod tests {
 
     use super::*;
     use crate::component::UpstreamDt;
-    use crate::component::harness::drive;
+    use crate::component::harness::{cx, drive};
     use crate::core::msg::AnyMessage;
 
     const DT_NS: i64 = 100_000_000;
@@ -343,15 +343,13 @@ mod tests {
         let cfg: ScoreConfig =
             toml::from_str("model = \"models/gan-demo\"\nmax_batch = 4").unwrap();
         let inputs = [Topic::Window, Topic::Prediction { model: "cv".into() }];
-        let cx = BuildCx {
-            base_dir: root,
-            site: "t",
-            id: "score",
-            type_name: "score",
-            inputs: &inputs,
-            output: Some(&Topic::Score),
-            upstream_dt: UpstreamDt::Known(0.1),
-        };
+        let cx = cx(
+            root,
+            "score",
+            &inputs,
+            Some(&Topic::Score),
+            UpstreamDt::Known(0.1),
+        );
         let stage = cfg.build(&cx).expect("build");
         let windows: Vec<(String, AnyMessage)> = (0..14)
             .map(|s| ("v".to_string(), AnyMessage::Window(window(s))))
@@ -370,9 +368,7 @@ mod tests {
             4,
         )
         .unwrap();
-        if let Err(e) = &d.result {
-            panic!("the component failed: {e}");
-        }
+        d.assert_ran();
         let scores = d.messages::<Score>();
         let truth: Vec<u64> = scores
             .iter()
@@ -413,15 +409,13 @@ mod tests {
     fn score_needs_window_as_its_first_input() {
         let cfg: ScoreConfig = toml::from_str("model = \"models/gan-demo\"").unwrap();
         let inputs = [Topic::Prediction { model: "cv".into() }, Topic::Window];
-        let cx = BuildCx {
-            base_dir: Path::new(env!("CARGO_MANIFEST_DIR")),
-            site: "t",
-            id: "score",
-            type_name: "score",
-            inputs: &inputs,
-            output: Some(&Topic::Score),
-            upstream_dt: UpstreamDt::None,
-        };
+        let cx = cx(
+            Path::new(env!("CARGO_MANIFEST_DIR")),
+            "score",
+            &inputs,
+            Some(&Topic::Score),
+            UpstreamDt::None,
+        );
         assert!(matches!(cfg.build(&cx), Err(BuildError::FirstInput { .. })));
     }
 }

@@ -72,7 +72,7 @@ mod tests {
     use super::*;
     use crate::bus::Topic;
     use crate::component::UpstreamDt;
-    use crate::component::harness::drive;
+    use crate::component::harness::{cx, drive};
     use crate::core::msg::{AnyMessage, Window};
     use crate::core::resample::secs_to_ns;
 
@@ -97,15 +97,13 @@ mod tests {
     #[test]
     fn publishes_the_cores_windows_and_counts_every_refusal() {
         let cfg: WindowConfig = toml::from_str("dt = 0.1").expect("config");
-        let cx = BuildCx {
-            base_dir: Path::new("."),
-            site: "t",
-            id: "window",
-            type_name: "window",
-            inputs: &[Topic::Position],
-            output: Some(&Topic::Window),
-            upstream_dt: UpstreamDt::None,
-        };
+        let cx = cx(
+            Path::new("."),
+            "window",
+            &[Topic::Position],
+            Some(&Topic::Window),
+            UpstreamDt::None,
+        );
         let stage = cfg.build(&cx).expect("build");
         let mut msgs: Vec<(String, AnyMessage)> = (0..=40)
             .map(|i| {
@@ -142,9 +140,7 @@ mod tests {
             2,
         )
         .unwrap();
-        if let Err(e) = &d.result {
-            panic!("the component failed: {e}");
-        }
+        d.assert_ran();
         let windows = d.messages::<Window>();
         // Grid 0.0..=2.0 is 21 points: windows end at 0.9, 1.0, ..., 2.0.
         assert_eq!(windows.len(), 12);
