@@ -83,10 +83,10 @@ pub fn drive(
     let id = "under-test";
     // The output's consumer: unbounded, so the component never waits on the harness.
     let (out_tx, out_rx) = flume::unbounded();
-    let _collector = match output {
-        Some(t) => Some(bus.subscribe(t, "collector", 0, out_tx)?),
-        None => None,
-    };
+    // Without an output the sender is dropped here, so reading the output ends at once.
+    let _collector = output
+        .map(|t| bus.subscribe(t, "collector", 0, out_tx))
+        .transpose()?;
     let (tx, rx) = flume::bounded(queue);
     let mut subs = Vec::new();
     let mut wiring = Vec::new();

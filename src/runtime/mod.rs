@@ -56,6 +56,18 @@ pub struct ComponentReport {
 
 /// Runs `only` (one component id) or every component of `p` until they end, on zenoh.
 pub fn run(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, RunError> {
+    let built = build(p, only)?;
+    let bus = ZenohBus::open(&p.bus, &p.site)?;
+    info!(site = %p.site, listen = ?p.bus.listen, connect = ?p.bus.connect, "bus open");
+    run_on(&bus, p, built)
+}
+
+/// A built component of a pipeline.
+pub type Built<'p> = (&'p Entry, Box<dyn Component>);
+
+/// Builds `only` (one component id) or every component of `p`, before anything touches a bus:
+/// start-up problems fail here.
+pub fn build<'p>(p: &'p Pipeline, only: Option<&str>) -> Result<Vec<Built<'p>>, RunError> {
     let selected: Vec<&Entry> = match only {
         Some(id) => vec![
             p.entry(id)
@@ -63,7 +75,6 @@ pub fn run(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, Run
         ],
         None => p.components.iter().collect(),
     };
-    // Build everything before touching the bus: start-up problems fail here.
     let mut built = Vec::new();
     for e in selected {
         let c = p.build(e).map_err(|source| RunError::Build {
@@ -73,9 +84,7 @@ pub fn run(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, Run
         })?;
         built.push((e, c));
     }
-    let bus = ZenohBus::open(&p.bus, &p.site)?;
-    info!(site = %p.site, listen = ?p.bus.listen, connect = ?p.bus.connect, "bus open");
-    run_on(&bus, p, built)
+    Ok(built)
 }
 
 struct Running {
@@ -90,7 +99,7 @@ struct Running {
 pub fn run_on(
     bus: &dyn Bus,
     p: &Pipeline,
-    built: Vec<(&Entry, Box<dyn Component>)>,
+    built: Vec<Built>,
 ) -> Result<Vec<ComponentReport>, RunError> {
     let mut prepared = Vec::new();
     let mut declared = Vec::new();

@@ -245,3 +245,34 @@ fn every_shipped_pipeline_file_checks() {
     }
     assert!(n >= 3);
 }
+
+/// The runtime is backend-agnostic: the whole demo over the in-memory bus gives the same tables
+/// and report as over zenoh (every prediction is seeded; only wall-clock stamps differ, and the
+/// report reads none of them).
+#[test]
+fn the_demo_over_the_in_memory_bus_reports_what_it_does_over_zenoh() {
+    use touchdown::offline::report::render::{Format, render};
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let over_zenoh = common::demo(a.path(), &[]);
+    touchdown::runtime::run(&over_zenoh, None).unwrap();
+    let in_memory = common::demo(b.path(), &[]);
+    let hub = touchdown::bus::memory::Hub::new();
+    let built = touchdown::runtime::build(&in_memory, None).unwrap();
+    let reports = touchdown::runtime::run_on(&hub.bus(&in_memory.site), &in_memory, built).unwrap();
+    assert!(reports.iter().all(|r| r.error.is_none()), "{reports:?}");
+    // The report names its directory; the rest must be the same to the last digit.
+    let report = |dir: &std::path::Path| {
+        render(&compute(dir, 0).unwrap(), Format::Json).replace(&dir.display().to_string(), "DIR")
+    };
+    let (z, m) = (report(a.path()), report(b.path()));
+    assert!(z.contains("\"gan\"") && z.contains("\"truth\""), "{z}");
+    assert_eq!(z, m);
+    let rows = |dir: &std::path::Path| {
+        (
+            read_table::<Position>(dir).unwrap().len(),
+            read_table::<Window>(dir).unwrap().len(),
+            read_table::<Prediction>(dir).unwrap().len(),
+        )
+    };
+    assert_eq!(rows(a.path()), rows(b.path()));
+}
