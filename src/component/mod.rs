@@ -76,6 +76,11 @@ pub enum BuildError {
         type_name: String,
         want: &'static str,
     },
-    #[error("{0}")]
-    Invalid(String),
+    /// A config value `problems()` would have refused (a config built without a pipeline).
+    #[error("{key} = {value} must be in {range}")]
+    OutOfRange {
+        key: &'static str,
+        value: String,
+        range: &'static str,
+    },
 }

@@ -79,8 +79,11 @@ impl ParquetConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<ParquetSink, BuildError> {
         let dir = cx.resolve(&self.dir);
         writable(&dir)?;
-        let level =
-            ZstdLevel::try_new(self.zstd_level).map_err(|e| BuildError::Invalid(e.to_string()))?;
+        let level = ZstdLevel::try_new(self.zstd_level).map_err(|_| BuildError::OutOfRange {
+            key: "zstd_level",
+            value: self.zstd_level.to_string(),
+            range: "1..=22",
+        })?;
         let props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(level))
             .set_max_row_group_row_count(Some(self.batch_rows.max(1024)))
