@@ -12,6 +12,7 @@ use crate::core::msg::Outgoing;
 
 struct Subscription {
     id: u64,
+    site: String,
     topic: Topic,
     consumer: String,
     input: usize,
@@ -22,10 +23,10 @@ struct Subscription {
 struct State {
     next_id: u64,
     subscriptions: Vec<Subscription>,
-    /// Liveliness: component id -> how many announcements are live.
-    alive: BTreeMap<String, usize>,
-    /// (producer, consumer) pairs whose end of stream is confirmed.
-    receipts: BTreeSet<(String, String)>,
+    /// Liveliness: (site, component) -> how many announcements are live.
+    alive: BTreeMap<(String, String), usize>,
+    /// (site, producer, consumer) whose end of stream is confirmed.
+    receipts: BTreeSet<(String, String, String)>,
 }
 
 /// One in-process bus, shared by the [`MemoryBus`] handles made from it.
@@ -74,20 +75,14 @@ impl Hub {
         }
     }
 
-    /// The queues subscribed to `topic` (keys include the site), cloned out of the lock so that
-    /// a full queue blocks only its producer.
-    fn queues(&self, key: &(String, Topic)) -> Vec<(usize, String, flume::Sender<Delivery>)> {
+    /// The queues subscribed to `topic` on `site`, cloned out of the lock so that a full queue
+    /// blocks only its producer.
+    fn queues(&self, site: &str, topic: &Topic) -> Vec<(usize, String, flume::Sender<Delivery>)> {
         self.state()
             .subscriptions
             .iter()
-            .filter(|s| s.topic == key.1 && s.consumer.starts_with(&key.0))
-            .map(|s| {
-                (
-                    s.input,
-                    s.consumer[key.0.len()..].to_string(),
-                    s.queue.clone(),
-                )
-            })
+            .filter(|s| s.site == site && s.topic == *topic)
+            .map(|s| (s.input, s.consumer.clone(), s.queue.clone()))
             .collect()
     }
 }
@@ -99,9 +94,9 @@ pub struct MemoryBus {
     site: String,
 }
 
-/// Site-qualified component name, so that two sites on one hub never meet.
-fn scoped(site: &str, id: &str) -> String {
-    format!("{site}/{id}")
+/// A component on a site: two sites on one hub never meet.
+fn on(site: &str, id: &str) -> (String, String) {
+    (site.to_string(), id.to_string())
 }
 
 struct Unsubscribe {
@@ -118,7 +113,7 @@ impl Drop for Unsubscribe {
 
 struct Alive {
     hub: Hub,
-    id: String,
+    id: (String, String),
 }
 
 impl Drop for Alive {
@@ -152,8 +147,9 @@ impl Bus for MemoryBus {
         let id = st.next_id;
         st.subscriptions.push(Subscription {
             id,
+            site: self.site.clone(),
             topic: topic.clone(),
-            consumer: scoped(&self.site, consumer),
+            consumer: consumer.to_string(),
             input,
             queue,
         });
@@ -168,12 +164,13 @@ impl Bus for MemoryBus {
     fn publisher(&self, topic: &Topic) -> Result<Box<dyn Publish>, BusError> {
         Ok(Box::new(MemoryPublisher {
             hub: self.hub.clone(),
-            key: (format!("{}/", self.site), topic.clone()),
+            site: self.site.clone(),
+            topic: topic.clone(),
         }))
     }
 
     fn announce(&self, component: &str) -> Result<Declared, BusError> {
-        let id = scoped(&self.site, component);
+        let id = on(&self.site, component);
         *self.hub.state().alive.entry(id.clone()).or_insert(0) += 1;
         self.hub.changed();
         Ok(Box::new(Alive {
@@ -186,7 +183,7 @@ impl Bus for MemoryBus {
         let deadline = Instant::now() + timeout;
         let missing = |st: &State| -> Vec<String> {
             ids.iter()
-                .filter(|i| !st.alive.contains_key(&scoped(&self.site, i)))
+                .filter(|i| !st.alive.contains_key(&on(&self.site, i)))
                 .cloned()
                 .collect()
         };
@@ -212,10 +209,9 @@ impl Bus for MemoryBus {
             consumers
                 .iter()
                 .filter(|c| {
-                    let c = scoped(&self.site, c);
                     !st.subscriptions
                         .iter()
-                        .any(|s| s.topic == *topic && s.consumer == c)
+                        .any(|s| s.site == self.site && s.topic == *topic && s.consumer == **c)
                 })
                 .cloned()
                 .collect()
@@ -248,17 +244,17 @@ impl Bus for MemoryBus {
 
 struct MemoryPublisher {
     hub: Hub,
-    /// (`site/`, topic).
-    key: (String, Topic),
+    site: String,
+    topic: Topic,
 }
 
 impl Publish for MemoryPublisher {
     fn topic(&self) -> &Topic {
-        &self.key.1
+        &self.topic
     }
 
     fn put(&mut self, vehicle: &str, msg: Outgoing<'_>) -> Result<(), BusError> {
-        for (input, _, q) in self.hub.queues(&self.key) {
+        for (input, _, q) in self.hub.queues(&self.site, &self.topic) {
             // A send fails only once the consumer has stopped reading; nothing to do then.
             let _ = q.send(Delivery::Data {
                 input,
@@ -270,7 +266,7 @@ impl Publish for MemoryPublisher {
     }
 
     fn end(&mut self, producer: &str) -> Result<(), BusError> {
-        for (input, consumer, q) in self.hub.queues(&self.key) {
+        for (input, consumer, q) in self.hub.queues(&self.site, &self.topic) {
             let queued = q
                 .send(Delivery::End {
                     input,
@@ -278,11 +274,11 @@ impl Publish for MemoryPublisher {
                 })
                 .is_ok();
             if queued {
-                let site = self.key.0.trim_end_matches('/');
-                self.hub
-                    .state()
-                    .receipts
-                    .insert((scoped(site, producer), scoped(site, &consumer)));
+                self.hub.state().receipts.insert((
+                    self.site.clone(),
+                    producer.to_string(),
+                    consumer,
+                ));
                 self.hub.changed();
             }
         }
@@ -299,13 +295,12 @@ struct MemoryReceipts {
 
 impl Receipts for MemoryReceipts {
     fn wait(self: Box<Self>, timeout: Duration) -> Vec<String> {
-        let producer = scoped(&self.site, &self.producer);
         let missing = |st: &State| -> Vec<String> {
             self.consumers
                 .iter()
                 .filter(|c| {
                     !st.receipts
-                        .contains(&(producer.clone(), scoped(&self.site, c)))
+                        .contains(&(self.site.clone(), self.producer.clone(), (*c).clone()))
                 })
                 .cloned()
                 .collect()

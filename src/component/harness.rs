@@ -9,7 +9,7 @@ use std::path::Path;
 use super::{BuildCx, Component, ComponentError, Counters, Io, UpstreamDt};
 use crate::bus::memory::Hub;
 use crate::bus::{Bus, BusError, Delivery, Topic};
-use crate::core::msg::{AnyMessage, Outgoing};
+use crate::core::msg::AnyMessage;
 
 /// The producer id the harness feeds every input as.
 pub const FEEDER: &str = "feeder";
@@ -59,15 +59,6 @@ impl Driven {
     }
 }
 
-fn outgoing(m: &AnyMessage) -> Outgoing<'_> {
-    match m {
-        AnyMessage::Position(p) => Outgoing::Position(p),
-        AnyMessage::Window(w) => Outgoing::Window(w),
-        AnyMessage::Prediction(p) => Outgoing::Prediction(p),
-        AnyMessage::Score(s) => Outgoing::Score(s),
-    }
-}
-
 /// Runs `component` (id `id`, site `site`) with `inputs` (each topic with the messages fed on it,
 /// by vehicle, in order) and `output`, until it ends: the feeder ends every input after its
 /// messages. `queue` is the component's input queue, as `bus.queue` sets it.
@@ -110,7 +101,7 @@ pub fn drive(
         for (t, msgs) in inputs {
             let mut p = bus.publisher(t)?;
             for (vehicle, m) in msgs {
-                p.put(vehicle, outgoing(m))?;
+                p.put(vehicle, m.as_outgoing())?;
             }
             p.end(FEEDER)?;
         }

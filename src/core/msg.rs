@@ -244,6 +244,16 @@ pub enum Outgoing<'a> {
 }
 
 impl AnyMessage {
+    /// The message borrowed, to publish it.
+    pub fn as_outgoing(&self) -> Outgoing<'_> {
+        match self {
+            AnyMessage::Position(p) => Outgoing::Position(p),
+            AnyMessage::Window(w) => Outgoing::Window(w),
+            AnyMessage::Prediction(p) => Outgoing::Prediction(p),
+            AnyMessage::Score(s) => Outgoing::Score(s),
+        }
+    }
+
     pub fn schema(&self) -> &'static str {
         match self {
             AnyMessage::Position(_) => Position::SCHEMA,
@@ -255,15 +265,6 @@ impl AnyMessage {
 }
 
 impl Outgoing<'_> {
-    pub fn schema(&self) -> &'static str {
-        match self {
-            Outgoing::Position(_) => Position::SCHEMA,
-            Outgoing::Window(_) => Window::SCHEMA,
-            Outgoing::Prediction(_) => Prediction::SCHEMA,
-            Outgoing::Score(_) => Score::SCHEMA,
-        }
-    }
-
     /// The wire JSON.
     pub fn encode(&self) -> Vec<u8> {
         match self {

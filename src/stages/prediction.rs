@@ -20,12 +20,13 @@ pub fn prediction_model(cx: &BuildCx) -> Result<String, BuildError> {
 
 /// The dt of the window stage(s) feeding this stage.
 pub fn window_dt(cx: &BuildCx) -> Result<f64, BuildError> {
-    let input = || cx.inputs.first().cloned().unwrap_or(Topic::Window);
+    // A prediction stage's one input is the window topic (the pipeline checks its type).
+    let input = Topic::Window;
     match &cx.upstream_dt {
         UpstreamDt::Known(dt) => Ok(*dt),
-        UpstreamDt::None => Err(BuildError::NoWindowStage { input: input() }),
+        UpstreamDt::None => Err(BuildError::NoWindowStage { input }),
         UpstreamDt::Disagree(dts) => Err(BuildError::WindowStagesDisagree {
-            input: input(),
+            input,
             dts: dts.clone(),
         }),
     }
