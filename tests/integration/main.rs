@@ -13,6 +13,7 @@ mod gmr_reference;
 mod moved_binary;
 mod multiprocess;
 mod onnx_runtime;
+mod ops_behaviour;
 mod peer_python;
 mod shipped_models;
 mod startup_routes;

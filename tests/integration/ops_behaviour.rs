@@ -1,0 +1,46 @@
+//! `./ops/behaviour DIR`, run exactly as the README shows it: it writes the demo's counters and
+//! report and `touchdown eval` of every shipped model on its val file, the files a refactor's
+//! before and after are compared by.
+
+use std::process::Command;
+
+use crate::common::root;
+
+#[test]
+fn the_behaviour_snapshot_runs_as_the_readme_shows_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new("./ops/behaviour")
+        .arg(dir.path())
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let read = |f: &str| std::fs::read_to_string(dir.path().join(f)).unwrap_or_default();
+    // Every demo component's counters, without the seconds column.
+    let counters = read("demo.counters");
+    for id in ["replay", "window", "cv", "gmr", "gan", "score", "parquet"] {
+        assert!(
+            counters.lines().any(|l| l.starts_with(&format!("{id} "))),
+            "{id} missing in:\n{counters}"
+        );
+    }
+    assert!(read("demo.report.md").contains("| ADE |"));
+    // The paper's val files: 300 windows each, the real set's 310.
+    for (set, n) in [("vertical", 300), ("linear", 300), ("real", 310)] {
+        let md = read(&format!("eval-{set}.md"));
+        assert!(
+            md.contains(&format!("../shared/data/{set}/val.csv")),
+            "{md}"
+        );
+        for model in ["cv", "gmr", "gan (mean of 20)"] {
+            assert!(md.contains(model), "eval-{set}.md lacks {model}");
+        }
+        let json: serde_json::Value =
+            serde_json::from_str(&read(&format!("eval-{set}.json"))).expect("eval JSON");
+        assert_eq!(json["trajectories"], n, "eval-{set}.json");
+    }
+}
