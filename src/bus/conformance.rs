@@ -57,6 +57,7 @@ fn window(vehicle: &str, seq: u64) -> Window {
         points: [[seq as f64, 0.0, 0.0]; HORIZON],
         t_last_ns: seq as i64,
         seq,
+        track: 0,
         created_ns: 0,
     }
 }

@@ -94,13 +94,21 @@ pub struct Position {
     pub recv_ns: i64,
     /// Per (source, vehicle) sequence number, from 0.
     pub seq: u64,
+    /// The vehicle's track at this source, from 0. A new track starts after a reboot (vehicle
+    /// time going backwards) or a touchdown: the window stage restarts the vehicle there.
+    #[serde(default)]
+    pub track: u32,
+    /// The last fix of its track (the vehicle has landed): the window stage forgets the vehicle
+    /// after it, so nothing is predicted for a landed aircraft.
+    #[serde(default)]
+    pub end_of_track: bool,
     pub x: f64,
     pub y: f64,
     pub z: f64,
 }
 
 impl Message for Position {
-    const SCHEMA: &'static str = "touchdown.position.v1";
+    const SCHEMA: &'static str = "touchdown.position.v2";
 }
 
 impl Position {
@@ -124,14 +132,17 @@ pub struct Window {
     pub points: [Point; HORIZON],
     /// Vehicle time of the last point, ns (a multiple of dt).
     pub t_last_ns: i64,
-    /// Per-vehicle window number, from 0, as emitted by the window stage.
+    /// Per-vehicle window number, from 0, as emitted by the window stage (it goes on across tracks).
     pub seq: u64,
+    /// The [`Position::track`] its points come from.
+    #[serde(default)]
+    pub track: u32,
     /// Host wall-clock time when the window was emitted, ns.
     pub created_ns: i64,
 }
 
 impl Message for Window {
-    const SCHEMA: &'static str = "touchdown.window.v1";
+    const SCHEMA: &'static str = "touchdown.window.v2";
 }
 
 /// A model's prediction of the next [`HORIZON`] points after a window.
@@ -373,6 +384,7 @@ mod tests {
             points: [[0.0; 3]; HORIZON],
             t_last_ns: 0,
             seq: 0,
+            track: 0,
             created_ns: 0,
         };
         check_schema(&w);
@@ -430,6 +442,8 @@ mod tests {
             t_ns: 1,
             recv_ns: 2,
             seq: 3,
+            track: 0,
+            end_of_track: false,
             x: 0.1,
             y: -1e-300,
             z: 12345.678901234567,
@@ -440,6 +454,6 @@ mod tests {
         let err = Position::decode(br#"{"site":"s"}"#)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("touchdown.position.v1"), "{err}");
+        assert!(err.contains("touchdown.position.v2"), "{err}");
     }
 }

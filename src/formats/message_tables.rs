@@ -2,20 +2,21 @@
 //!
 //! | table | rows | schema file |
 //! |---|---|---|
-//! | `position` | every position a source published | `schemas/parquet/position.v1.json` |
-//! | `window` | every window | `schemas/parquet/window.v1.json` |
+//! | `position` | every position a source published | `schemas/parquet/position.v2.json` |
+//! | `window` | every window | `schemas/parquet/window.v2.json` |
 //! | `prediction` | every prediction of every model | `schemas/parquet/prediction.v1.json` |
 //! | `score` | every discriminator score | `schemas/parquet/score.v1.json` |
 //!
 //! Point lists are `fixed_size_list<double>[10]` columns `x`, `y`, `z` (oldest/nearest first).
-//! The schema files are checked against these definitions by a test.
+//! The schema files are checked against these definitions by a test. v2 of `position` and
+//! `window` added the track columns; a v1 file (without them) reads as track 0.
 
 use std::sync::Arc;
 
 use arrow_array::builder::{FixedSizeListBuilder, Float64Builder, ListBuilder};
 use arrow_array::{
-    Array, ArrayRef, FixedSizeListArray, Float64Array, Int64Array, ListArray, RecordBatch,
-    StringArray, UInt64Array,
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float64Array, Int64Array, ListArray,
+    RecordBatch, StringArray, UInt64Array,
 };
 use arrow_schema::{ArrowError, DataType, Field, Schema, SchemaRef};
 
@@ -32,6 +33,8 @@ use crate::core::msg::{HORIZON, Point, Position, Prediction, Score, Window};
 pub trait Row: Sized + Send + 'static {
     /// Table (directory) name.
     const TABLE: &'static str;
+    /// Version of the table's schema (`schemas/parquet/<table>.v<N>.json`).
+    const VERSION: u32 = 1;
     fn schema() -> SchemaRef;
     fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError>;
     fn from_batch(batch: &RecordBatch) -> Result<Vec<Self>, String>;
@@ -47,6 +50,9 @@ fn i64f(name: &str) -> Field {
 }
 fn u64f(name: &str) -> Field {
     Field::new(name, DataType::UInt64, false)
+}
+fn boolf(name: &str) -> Field {
+    Field::new(name, DataType::Boolean, false)
 }
 fn f64f(name: &str) -> Field {
     Field::new(name, DataType::Float64, false)
@@ -77,6 +83,9 @@ fn i64s(it: impl Iterator<Item = i64>) -> ArrayRef {
 }
 fn u64s(it: impl Iterator<Item = u64>) -> ArrayRef {
     Arc::new(UInt64Array::from_iter_values(it))
+}
+fn bools(it: impl Iterator<Item = bool>) -> ArrayRef {
+    Arc::new(BooleanArray::from_iter(it.map(Some)))
 }
 fn f64s(it: impl Iterator<Item = f64>) -> ArrayRef {
     Arc::new(Float64Array::from_iter_values(it))
@@ -124,6 +133,35 @@ fn i64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b Int64Array, Str
         .and_then(|c| c.as_any().downcast_ref::<Int64Array>())
         .ok_or_else(|| format!("column {name:?} missing or not int64"))
 }
+/// A column added in a later version: `None` in a file of an earlier one.
+fn optional_u64<'b>(batch: &'b RecordBatch, name: &str) -> Result<Option<&'b UInt64Array>, String> {
+    match batch.column_by_name(name) {
+        None => Ok(None),
+        Some(c) => c
+            .as_any()
+            .downcast_ref::<UInt64Array>()
+            .map(Some)
+            .ok_or_else(|| format!("column {name:?} not uint64")),
+    }
+}
+fn optional_bool<'b>(
+    batch: &'b RecordBatch,
+    name: &str,
+) -> Result<Option<&'b BooleanArray>, String> {
+    match batch.column_by_name(name) {
+        None => Ok(None),
+        Some(c) => c
+            .as_any()
+            .downcast_ref::<BooleanArray>()
+            .map(Some)
+            .ok_or_else(|| format!("column {name:?} not boolean")),
+    }
+}
+/// A track number as stored (uint64 column), back to the message's u32.
+fn track_of(col: Option<&UInt64Array>, i: usize) -> u32 {
+    col.map(|c| u32::try_from(c.value(i)).unwrap_or(u32::MAX))
+        .unwrap_or(0)
+}
 fn u64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b UInt64Array, String> {
     batch
         .column_by_name(name)
@@ -133,6 +171,7 @@ fn u64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b UInt64Array, St
 
 impl Row for Position {
     const TABLE: &'static str = "position";
+    const VERSION: u32 = 2;
 
     fn schema() -> SchemaRef {
         Arc::new(Schema::new(vec![
@@ -143,6 +182,8 @@ impl Row for Position {
             i64f("t_ns"),
             i64f("recv_ns"),
             u64f("seq"),
+            u64f("track"),
+            boolf("end_of_track"),
             f64f("x"),
             f64f("y"),
             f64f("z"),
@@ -160,6 +201,8 @@ impl Row for Position {
                 i64s(rows.iter().map(|r| r.t_ns)),
                 i64s(rows.iter().map(|r| r.recv_ns)),
                 u64s(rows.iter().map(|r| r.seq)),
+                u64s(rows.iter().map(|r| u64::from(r.track))),
+                bools(rows.iter().map(|r| r.end_of_track)),
                 f64s(rows.iter().map(|r| r.x)),
                 f64s(rows.iter().map(|r| r.y)),
                 f64s(rows.iter().map(|r| r.z)),
@@ -180,6 +223,7 @@ impl Row for Position {
             u64_col(b, "seq")?,
         );
         let (x, y, z) = (f64_col(b, "x")?, f64_col(b, "y")?, f64_col(b, "z")?);
+        let (track, end) = (optional_u64(b, "track")?, optional_bool(b, "end_of_track")?);
         Ok((0..b.num_rows())
             .map(|i| Position {
                 site: site.value(i).to_string(),
@@ -189,6 +233,8 @@ impl Row for Position {
                 t_ns: t.value(i),
                 recv_ns: recv.value(i),
                 seq: seq.value(i),
+                track: track_of(track, i),
+                end_of_track: end.is_some_and(|e| e.value(i)),
                 x: x.value(i),
                 y: y.value(i),
                 z: z.value(i),
@@ -203,6 +249,7 @@ impl Row for Position {
 
 impl Row for Window {
     const TABLE: &'static str = "window";
+    const VERSION: u32 = 2;
 
     fn schema() -> SchemaRef {
         Arc::new(Schema::new(vec![
@@ -212,6 +259,7 @@ impl Row for Window {
             f64f("dt"),
             f64f("max_gap"),
             u64f("seq"),
+            u64f("track"),
             i64f("t_last_ns"),
             i64f("created_ns"),
             points_field("x"),
@@ -230,6 +278,7 @@ impl Row for Window {
                 f64s(rows.iter().map(|r| r.dt)),
                 f64s(rows.iter().map(|r| r.max_gap)),
                 u64s(rows.iter().map(|r| r.seq)),
+                u64s(rows.iter().map(|r| u64::from(r.track))),
                 i64s(rows.iter().map(|r| r.t_last_ns)),
                 i64s(rows.iter().map(|r| r.created_ns)),
                 points_col(rows.iter().map(|r| &r.points), 0),
@@ -252,6 +301,7 @@ impl Row for Window {
         );
         let (t_last, created) = (i64_col(b, "t_last_ns")?, i64_col(b, "created_ns")?);
         let pts = read_points(b)?;
+        let track = optional_u64(b, "track")?;
         Ok((0..b.num_rows())
             .map(|i| Window {
                 site: site.value(i).to_string(),
@@ -262,6 +312,7 @@ impl Row for Window {
                 points: pts[i],
                 t_last_ns: t_last.value(i),
                 seq: seq.value(i),
+                track: track_of(track, i),
                 created_ns: created.value(i),
             })
             .collect())
@@ -495,7 +546,7 @@ impl Row for Score {
     }
 }
 
-/// A table's schema as the JSON of `schemas/parquet/<table>.v1.json`.
+/// A table's schema as the JSON of `schemas/parquet/<table>.v<N>.json`.
 pub fn schema_json(schema: &Schema) -> serde_json::Value {
     fn ty(dt: &DataType) -> serde_json::Value {
         match dt {
@@ -507,6 +558,7 @@ pub fn schema_json(schema: &Schema) -> serde_json::Value {
             DataType::Int64 => "int64".into(),
             DataType::UInt64 => "uint64".into(),
             DataType::Float64 => "double".into(),
+            DataType::Boolean => "boolean".into(),
             other => other.to_string().into(),
         }
     }
@@ -623,6 +675,8 @@ mod tests {
                     t_ns: -5 + i,
                     recv_ns: 1_700_000_000_000_000_000 + i,
                     seq: i as u64,
+                    track: 0,
+                    end_of_track: false,
                     x: 0.25 * i as f64,
                     y: -1.5,
                     z: f64::MAX,
@@ -638,6 +692,7 @@ mod tests {
             points: std::array::from_fn(|k| [k as f64, -(k as f64), 1e-9]),
             t_last_ns: 900_000_000,
             seq: u64::MAX,
+            track: 0,
             created_ns: 3,
         }]);
         round_trip(vec![Score {
@@ -656,19 +711,19 @@ mod tests {
     #[test]
     fn schema_files_match_the_code() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas/parquet");
-        for (table, schema) in [
-            (Position::TABLE, Position::schema()),
-            (Window::TABLE, Window::schema()),
-            (Prediction::TABLE, Prediction::schema()),
-            (Score::TABLE, Score::schema()),
+        for (table, version, schema) in [
+            (Position::TABLE, Position::VERSION, Position::schema()),
+            (Window::TABLE, Window::VERSION, Window::schema()),
+            (Prediction::TABLE, Prediction::VERSION, Prediction::schema()),
+            (Score::TABLE, Score::VERSION, Score::schema()),
         ] {
             let want = serde_json::json!({
                 "table": table,
-                "version": 1,
+                "version": version,
                 "partitioning": "date=YYYY-MM-DD (UTC, from the row's wall-clock time)",
                 "columns": schema_json(&schema),
             });
-            let path = dir.join(format!("{table}.v1.json"));
+            let path = dir.join(format!("{table}.v{version}.json"));
             if std::env::var_os("TOUCHDOWN_BLESS").is_some() {
                 std::fs::create_dir_all(&dir).unwrap();
                 std::fs::write(&path, serde_json::to_string_pretty(&want).unwrap() + "\n").unwrap();

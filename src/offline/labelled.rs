@@ -128,6 +128,8 @@ pub fn trajectories_of(f: &LoggedFlight, dt: f64, max_gap: f64) -> Vec<Trajector
             t_ns: secs_to_ns(*t),
             recv_ns: 0,
             seq: i as u64,
+            track: 0,
+            end_of_track: false,
             x: p[0],
             y: p[1],
             z: p[2],

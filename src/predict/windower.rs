@@ -7,6 +7,11 @@
 //! Non-finite, out-of-order and duplicate-time samples are refused with a reason; a gap longer
 //! than `max_gap` restarts the vehicle's track; a vehicle not heard from for `evict_after`
 //! seconds (wall clock) is forgotten; at most `max_vehicles` are tracked.
+//!
+//! A source's track numbers ([`Position::track`]) are obeyed: a position of a newer track
+//! restarts the vehicle (a reboot: its time may go backwards without being out of order), one
+//! of an older track is refused as `stale_track`, and after a position marked `end_of_track`
+//! (touchdown) the vehicle is forgotten, so no window is made for a landed aircraft.
 
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
@@ -83,6 +88,8 @@ impl WindowConfig {
 }
 
 struct Track {
+    /// The source's track number these points are from.
+    track: u32,
     resampler: Resampler,
     points: VecDeque<(i64, Point)>,
     /// Grid points since the buffer first held 10 (after the last restart).
@@ -102,10 +109,15 @@ pub struct Dropped {
 pub struct Windower {
     cfg: WindowConfig,
     tracks: HashMap<String, Track>,
+    /// Next window number of each landed vehicle.
+    landed: HashMap<String, u64>,
     last_sweep: Option<Instant>,
     /// Track restarts after gaps, and evictions, so far.
     pub resets: u64,
     pub evicted: u64,
+    /// Restarts on a source's new track number, and tracks ended at touchdown, so far.
+    pub new_tracks: u64,
+    pub ended: u64,
 }
 
 impl Windower {
@@ -113,9 +125,12 @@ impl Windower {
         Self {
             cfg,
             tracks: HashMap::new(),
+            landed: HashMap::new(),
             last_sweep: None,
             resets: 0,
             evicted: 0,
+            new_tracks: 0,
+            ended: 0,
         }
     }
 
@@ -180,10 +195,11 @@ impl Windower {
             self.tracks.insert(
                 pos.vehicle.clone(),
                 Track {
+                    track: pos.track,
                     resampler: Resampler::new(self.cfg.dt, self.cfg.max_gap),
                     points: VecDeque::with_capacity(HORIZON),
                     since_full: 0,
-                    next_seq: 0,
+                    next_seq: self.landed.remove(&pos.vehicle).unwrap_or(0),
                     last_heard: now,
                 },
             );
@@ -191,18 +207,38 @@ impl Windower {
         let Some(track) = self.tracks.get_mut(&pos.vehicle) else {
             return Ok(Vec::new());
         };
-        let accepted = track
-            .resampler
-            .push(pos.t_ns, pos.point())
-            .map_err(|r| Dropped {
-                reason: r.name(),
+        if pos.track < track.track {
+            return Err(Dropped {
+                reason: "stale_track",
                 detail: format!(
-                    "vehicle {} t_ns {} (last accepted {:?})",
-                    pos.vehicle,
-                    pos.t_ns,
-                    track.resampler.last_time_ns()
+                    "vehicle {} track {} after track {}",
+                    pos.vehicle, pos.track, track.track
                 ),
-            })?;
+            });
+        }
+        if pos.track > track.track {
+            self.new_tracks += 1;
+            info!(vehicle = %pos.vehicle, track = pos.track, t_ns = pos.t_ns, "new track from the source (reboot or new flight)");
+            track.track = pos.track;
+            track.resampler = Resampler::new(self.cfg.dt, self.cfg.max_gap);
+            track.points.clear();
+            track.since_full = 0;
+        }
+        let pushed = track.resampler.push(pos.t_ns, pos.point());
+        if pos.end_of_track && pushed.is_err() {
+            // The touchdown marker may repeat the last fix: the track ends all the same.
+            self.end_track(&pos.vehicle);
+            return Ok(Vec::new());
+        }
+        let accepted = pushed.map_err(|r| Dropped {
+            reason: r.name(),
+            detail: format!(
+                "vehicle {} t_ns {} (last accepted {:?})",
+                pos.vehicle,
+                pos.t_ns,
+                track.resampler.last_time_ns()
+            ),
+        })?;
         track.last_heard = now;
         if accepted.reset {
             self.resets += 1;
@@ -231,12 +267,29 @@ impl Windower {
                     points,
                     t_last_ns: t,
                     seq: track.next_seq,
+                    track: track.track,
                     created_ns: now_ns(),
                 });
                 track.next_seq += 1;
             }
         }
+        if pos.end_of_track {
+            self.end_track(&pos.vehicle);
+        }
         Ok(out)
+    }
+
+    /// Forgets a landed vehicle, but not its window numbers: if it flies again they go on, so
+    /// (vehicle, seq) names one window (the report's join).
+    fn end_track(&mut self, vehicle: &str) {
+        if let Some(t) = self.tracks.remove(vehicle) {
+            self.ended += 1;
+            info!(vehicle, "track ended at touchdown");
+            if self.landed.len() >= self.cfg.max_vehicles {
+                self.landed.clear();
+            }
+            self.landed.insert(vehicle.to_string(), t.next_seq);
+        }
     }
 }
 
@@ -264,6 +317,8 @@ mod tests {
             t_ns: crate::core::resample::secs_to_ns(t),
             recv_ns: 0,
             seq: 0,
+            track: 0,
+            end_of_track: false,
             x,
             y: 2.0 * x,
             z: 1.0,
@@ -335,6 +390,51 @@ mod tests {
         let ws = w.push(&pos("a", 1.0, 0.0), now).unwrap();
         assert_eq!(ws.len(), 1);
         assert_eq!(ws[0].seq, 1);
+    }
+
+    /// A reboot (track 1, time starting again) restarts the vehicle instead of being dropped as
+    /// out of order; a late fix of track 0 is stale; after a touchdown marker nothing more is
+    /// windowed until the vehicle flies again, and window numbers go on.
+    #[test]
+    fn source_tracks_restart_and_end_the_vehicle() {
+        let mut w = Windower::new(cfg(1));
+        let now = Instant::now();
+        let at = |t: f64, track: u32, end: bool| Position {
+            track,
+            end_of_track: end,
+            ..pos("a", t, t)
+        };
+        let n0: usize = (0..12)
+            .map(|i| {
+                w.push(&at(10.0 + i as f64 * 0.1, 0, false), now)
+                    .unwrap()
+                    .len()
+            })
+            .sum();
+        assert_eq!(n0, 3);
+        // Rebooted: time from 0 again, track 1. Without the track number this is out_of_order.
+        let n1: Vec<Window> = (0..10)
+            .flat_map(|i| w.push(&at(i as f64 * 0.1, 1, false), now).unwrap())
+            .collect();
+        assert_eq!(n1.len(), 1);
+        assert_eq!(
+            (n1[0].seq, n1[0].track, n1[0].t_last_ns),
+            (3, 1, 900_000_000)
+        );
+        assert_eq!(w.new_tracks, 1);
+        assert_eq!(
+            w.push(&at(11.5, 0, false), now).unwrap_err().reason,
+            "stale_track"
+        );
+        // Touchdown (the marker repeats the last fix): the vehicle is forgotten.
+        assert!(w.push(&at(0.9, 1, true), now).unwrap().is_empty());
+        assert_eq!((w.ended, w.vehicles()), (1, 0));
+        // Flying again (track 2): a fresh track, numbers going on from 4.
+        let n2: Vec<Window> = (0..10)
+            .flat_map(|i| w.push(&at(5.0 + i as f64 * 0.1, 2, false), now).unwrap())
+            .collect();
+        assert_eq!(n2.len(), 1);
+        assert_eq!((n2[0].seq, n2[0].track), (4, 2));
     }
 
     #[test]

@@ -446,6 +446,7 @@ mod tests {
             points: [[1.0, 2.0, 3.0]; HORIZON],
             t_last_ns: 5,
             seq: 0,
+            track: 0,
             created_ns: 1_700_000_000_000_000_000,
         };
         let prediction = Prediction {
@@ -524,6 +525,8 @@ mod tests {
             t_ns: i as i64,
             recv_ns,
             seq: i,
+            track: 0,
+            end_of_track: false,
             x: i as f64,
             y: 0.0,
             z: 0.0,

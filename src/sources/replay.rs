@@ -111,6 +111,8 @@ impl Component for Replay {
                 t_ns: secs_to_ns(t),
                 recv_ns: now_ns(),
                 seq: i as u64,
+                track: 0,
+                end_of_track: false,
                 x: p[0],
                 y: p[1],
                 z: p[2],

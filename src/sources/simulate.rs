@@ -121,6 +121,8 @@ impl Component for Simulate {
                     t_ns: secs_to_ns((tick + 1) as f64 * cfg.tick),
                     recv_ns: now_ns(),
                     seq: u64::from(f.ticks - 1),
+                    track: 0,
+                    end_of_track: false,
                     x: p[0],
                     y: p[1],
                     z: p[2],

@@ -104,6 +104,7 @@ mod tests {
             points: std::array::from_fn(|k| [x0 + k as f64, 0.0, 1.0]),
             t_last_ns: seq as i64 * 100_000_000,
             seq,
+            track: 0,
             created_ns: 7,
         }
     }

@@ -201,6 +201,7 @@ mod tests {
             }),
             t_last_ns: seq as i64,
             seq,
+            track: 0,
             created_ns: 3,
         }
     }

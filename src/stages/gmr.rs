@@ -138,6 +138,7 @@ mod tests {
             points: std::array::from_fn(|k| [0.3 - 0.01 * k as f64, -0.1, 1.2 - 0.05 * k as f64]),
             t_last_ns: seq as i64,
             seq,
+            track: 0,
             created_ns: 0,
         }
     }

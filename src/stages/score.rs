@@ -308,6 +308,7 @@ mod tests {
             }),
             t_last_ns: (seq as i64 + 9) * DT_NS,
             seq,
+            track: 0,
             created_ns: 11,
         }
     }

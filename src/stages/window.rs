@@ -58,6 +58,8 @@ impl Component for WindowStage {
         info!(
             resets = self.windower.resets,
             evicted = self.windower.evicted,
+            new_tracks = self.windower.new_tracks,
+            ended = self.windower.ended,
             vehicles = self.windower.vehicles(),
             "window stage done"
         );
@@ -85,6 +87,8 @@ mod tests {
             t_ns: secs_to_ns(t),
             recv_ns: 0,
             seq: 0,
+            track: 0,
+            end_of_track: false,
             x: t,
             y: 2.0 * t,
             z: 1.0,

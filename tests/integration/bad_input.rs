@@ -382,6 +382,8 @@ fn malformed_frames_on_the_bus_are_counted_by_the_stage_that_reads_them() {
             t_ns: 0,
             recv_ns: 0,
             seq: 0,
+            track: 0,
+            end_of_track: false,
             x: 0.0,
             y: 0.0,
             z: 0.0,

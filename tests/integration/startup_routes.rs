@@ -72,6 +72,8 @@ fn position() -> Position {
         t_ns: 5,
         recv_ns: 6,
         seq: 0,
+        track: 0,
+        end_of_track: false,
         x: 1.0,
         y: 2.0,
         z: 3.0,
@@ -125,7 +127,7 @@ fn a_consumer_answers_probes_and_queues_only_data_and_the_wire_is_the_documented
         ));
     }
     assert_eq!(seen[0].0, "touchdown/routes1/position/uas1");
-    assert_eq!(seen[0].1, "application/json;touchdown.position.v1");
+    assert_eq!(seen[0].1, "application/json;touchdown.position.v2");
     assert_eq!(seen[0].2, pos.encode());
     assert_eq!(seen[1].0, "touchdown/routes1/position");
     assert_eq!(seen[1].1, "application/json;touchdown.eos.v1");

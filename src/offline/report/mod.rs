@@ -75,9 +75,13 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
     let windows: Vec<Window> = read_table(dir)?;
     let predictions: Vec<Prediction> = read_table(dir)?;
 
-    let mut by_vehicle: HashMap<&str, Vec<&Position>> = HashMap::new();
+    // One truth per track: after a reboot a vehicle's time starts again.
+    let mut by_vehicle: HashMap<(&str, u32), Vec<&Position>> = HashMap::new();
     for p in &positions {
-        by_vehicle.entry(p.vehicle.as_str()).or_default().push(p);
+        by_vehicle
+            .entry((p.vehicle.as_str(), p.track))
+            .or_default()
+            .push(p);
     }
     // The order the window stage saw them: the order received (stable for equal stamps).
     for v in by_vehicle.values_mut() {
@@ -88,7 +92,7 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
         .map(|w| ((w.vehicle.as_str(), w.seq, w.t_last_ns), w))
         .collect();
 
-    let mut truth_cache: HashMap<(&str, i64, i64), HashMap<i64, Point>> = HashMap::new();
+    let mut truth_cache: HashMap<(&str, u32, i64, i64), HashMap<i64, Point>> = HashMap::new();
     let mut models: BTreeMap<String, ModelErrors> = BTreeMap::new();
     // Per vehicle, the evaluated window whose truth moved farthest: the plot's candidates.
     let mut liveliest: HashMap<&str, Lively> = HashMap::new();
@@ -113,12 +117,13 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
         };
         let key = (
             pr.vehicle.as_str(),
+            w.track,
             secs_to_ns(pr.dt),
             secs_to_ns(w.max_gap),
         );
         let truth = truth_cache.entry(key).or_insert_with(|| {
             by_vehicle
-                .get(pr.vehicle.as_str())
+                .get(&(pr.vehicle.as_str(), w.track))
                 .map(|ps| resampled(ps, pr.dt, w.max_gap))
                 .unwrap_or_default()
         });
