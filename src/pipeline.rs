@@ -487,13 +487,14 @@ fn parse_entry(
         ComponentConfig::Stage(c) => c.problems(),
         ComponentConfig::Sink(c) => c.problems(),
     });
-    if let ComponentConfig::Stage(c) = &config {
-        if inputs.len() > 1 && !c.joins() {
-            msgs.push(format!(
-                "type {type_name:?} takes one input, not {}",
-                inputs.len()
-            ));
-        }
+    if let ComponentConfig::Stage(c) = &config
+        && inputs.len() > 1
+        && !c.joins()
+    {
+        msgs.push(format!(
+            "type {type_name:?} takes one input, not {}",
+            inputs.len()
+        ));
     }
     let entry = Entry {
         id,
@@ -512,10 +513,10 @@ fn parse_entry(
             ));
         }
     }
-    if let Some(t) = &entry.output {
-        if !emits(&entry, t) {
-            msgs.push(format!("type {:?} cannot produce {t}", entry.type_name));
-        }
+    if let Some(t) = &entry.output
+        && !emits(&entry, t)
+    {
+        msgs.push(format!("type {:?} cannot produce {t}", entry.type_name));
     }
     Ok((entry, msgs))
 }

@@ -62,7 +62,7 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
             .filter(|l| {
                 let n = seen.entry(l.flight.clone()).or_insert(0);
                 *n += 1;
-                (*n - 1) % stride.max(1) == 0
+                (*n - 1).is_multiple_of(stride.max(1))
             })
             .collect()
     };

@@ -34,6 +34,10 @@ pub struct Counters {
     pub sent: u64,
     /// Dropped messages by reason, e.g. `out_of_order`.
     pub dropped: BTreeMap<String, u64>,
+    /// The same drops by vehicle, where a source knows it (what `touchdown watch` shows per
+    /// vehicle): vehicle → reason → count.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub dropped_by_vehicle: BTreeMap<String, BTreeMap<String, u64>>,
 }
 
 struct Input {
@@ -248,9 +252,21 @@ impl Io {
     pub fn drop_msg(&mut self, reason: &str, detail: impl Display) {
         let n = self.counters.dropped.entry(reason.to_string()).or_insert(0);
         *n += 1;
-        if *n <= 5 || *n % 1000 == 0 {
+        if *n <= 5 || (*n).is_multiple_of(1000) {
             warn!(reason, count = *n, "dropped: {detail}");
         }
+    }
+
+    /// Counts and logs a dropped message about a known vehicle (also counted per vehicle).
+    pub fn drop_vehicle(&mut self, vehicle: &str, reason: &str, detail: impl Display) {
+        *self
+            .counters
+            .dropped_by_vehicle
+            .entry(vehicle.to_string())
+            .or_default()
+            .entry(reason.to_string())
+            .or_insert(0) += 1;
+        self.drop_msg(reason, detail);
     }
 
     /// Adds `n` drops of `reason` counted before the component started (e.g. while loading a file).

@@ -1,7 +1,9 @@
-//! The file formats touchdown reads and writes: flight logs and window files (the offline
-//! data), and the Arrow tables of bus messages that the Parquet sink writes and reports read.
+//! The file and wire formats touchdown reads and writes: flight logs and window files (the
+//! offline data), the Arrow tables of bus messages that the Parquet sink writes and reports
+//! read, and the live sources' wire formats (MAVLink frames and `.tlog`s).
 
 pub mod flight_log;
+pub mod mavlink_wire;
 pub mod message_tables;
 pub mod window_file;
 

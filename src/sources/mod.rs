@@ -2,6 +2,8 @@
 //!
 //! One file per source `type`; this registry maps the name to its config and builder.
 
+pub mod admission;
+pub mod mavlink;
 pub mod replay;
 pub mod simulate;
 
@@ -11,10 +13,11 @@ use crate::component::{BuildCx, BuildError, Component};
 pub enum SourceConfig {
     Replay(replay::ReplayConfig),
     Simulate(simulate::SimulateConfig),
+    Mavlink(Box<mavlink::MavlinkConfig>),
 }
 
 impl SourceConfig {
-    pub const TYPES: &'static [&'static str] = &["replay", "simulate"];
+    pub const TYPES: &'static [&'static str] = &["replay", "simulate", "mavlink"];
 
     pub fn parse(type_name: &str, t: toml::Table) -> Result<Self, String> {
         let v = toml::Value::Table(t);
@@ -22,6 +25,7 @@ impl SourceConfig {
         match type_name {
             "replay" => v.try_into().map(Self::Replay).map_err(e),
             "simulate" => v.try_into().map(Self::Simulate).map_err(e),
+            "mavlink" => v.try_into().map(|c| Self::Mavlink(Box::new(c))).map_err(e),
             other => Err(format!(
                 "unknown source type {other:?} (known: {:?})",
                 Self::TYPES
@@ -33,6 +37,7 @@ impl SourceConfig {
         match self {
             Self::Replay(c) => c.problems(),
             Self::Simulate(c) => c.problems(),
+            Self::Mavlink(c) => c.problems(),
         }
     }
 
@@ -40,6 +45,7 @@ impl SourceConfig {
         Ok(match self {
             Self::Replay(c) => Box::new(c.build(cx)?),
             Self::Simulate(c) => Box::new(c.build(cx)?),
+            Self::Mavlink(c) => Box::new(c.build(cx)?),
         })
     }
 }

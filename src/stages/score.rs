@@ -182,13 +182,13 @@ impl ScoreStage {
 
     fn add_prediction(&mut self, p: Prediction, io: &mut Io) {
         if let Some(p) = self.join(p) {
-            if self.pending.len() >= self.cfg.max_pending {
-                if let Some(old) = self.pending.pop_front() {
-                    io.drop_msg(
-                        "window_missing",
-                        format!("{} window {} ({})", old.vehicle, old.window_seq, old.model),
-                    );
-                }
+            if self.pending.len() >= self.cfg.max_pending
+                && let Some(old) = self.pending.pop_front()
+            {
+                io.drop_msg(
+                    "window_missing",
+                    format!("{} window {} ({})", old.vehicle, old.window_seq, old.model),
+                );
             }
             self.pending.push_back(p);
         }

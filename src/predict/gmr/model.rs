@@ -217,10 +217,10 @@ impl GmrModel {
                 file.components
             )));
         }
-        if let Some(dt) = file.dt {
-            if !(dt.is_finite() && dt > 0.0) {
-                return Err(bad(format!("dt = {dt} must be > 0")));
-            }
+        if let Some(dt) = file.dt
+            && !(dt.is_finite() && dt > 0.0)
+        {
+            return Err(bad(format!("dt = {dt} must be > 0")));
         }
         let cond = Conditioner::new(&file.gmm(), file.convention.dx()).map_err(|source| {
             ModelError::Gmr {
