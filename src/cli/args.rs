@@ -94,6 +94,45 @@ pub enum Command {
         #[command(subcommand)]
         what: FlightsCommand,
     },
+    /// Play recorded flights as live MAVLink aircraft over UDP (one system id per flight).
+    Mavsim(MavsimArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct MavsimArgs {
+    /// Flight log(s), `flight_id,t,x,y,z` (CSV or Parquet), site ENU metres.
+    #[arg(required = true)]
+    pub logs: Vec<PathBuf>,
+    /// Where to send, HOST:PORT (the `mavlink` source's udpin address).
+    #[arg(long, default_value = "127.0.0.1:14550")]
+    pub to: std::net::SocketAddr,
+    /// Flights to play (all if empty).
+    #[arg(long, value_delimiter = ',')]
+    pub flights: Vec<String>,
+    /// MAVLink protocol version.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub mavlink: u8,
+    /// Position message: `local` (LOCAL_POSITION_NED) or `global` (GLOBAL_POSITION_INT).
+    #[arg(long, value_enum, default_value = "local")]
+    pub message: MavsimMessage,
+    /// Site origin for `global`: LAT,LON,ALT (degrees, degrees, metres).
+    #[arg(long, value_delimiter = ',', num_args = 3)]
+    pub origin: Vec<f64>,
+    /// Real-time factor; 0 sends as fast as the socket takes them.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// System id of the first flight; the others follow.
+    #[arg(long, default_value_t = 1)]
+    pub first_sysid: u32,
+    /// Also write what is sent as a `.tlog`.
+    #[arg(long, value_name = "FILE")]
+    pub tlog: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum MavsimMessage {
+    Local,
+    Global,
 }
 
 #[derive(Debug, clap::Args)]

@@ -7,6 +7,7 @@ mod check;
 mod eval;
 mod fit;
 mod flights;
+mod mavsim;
 mod report;
 mod run;
 
@@ -40,5 +41,6 @@ pub fn execute(cli: Cli) -> Result<()> {
         Command::Fit { what } => fit::execute(what),
         Command::Bench { what } => bench::execute(what),
         Command::Flights { what } => flights::execute(what),
+        Command::Mavsim(args) => mavsim::execute(args),
     }
 }

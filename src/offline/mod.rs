@@ -6,4 +6,5 @@ pub mod bench;
 pub mod eval;
 pub mod fit_gmr;
 pub mod labelled;
+pub mod mavsim;
 pub mod report;

@@ -34,7 +34,8 @@ pub struct AdmissionConfig {
 }
 
 fn default_max_rate() -> f64 {
-    100.0
+    // Motion capture and fast autopilot streams send 100-120 Hz (the demo's Tello flights).
+    250.0
 }
 fn default_max_speed() -> f64 {
     60.0
