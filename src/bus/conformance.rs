@@ -341,6 +341,9 @@ impl Bus for Wrapped {
     ) -> Result<Box<dyn Receipts>, BusError> {
         self.inner.receipts(producer, consumers)
     }
+    fn publish_stats(&self, stats: &crate::core::msg::Stats) -> Result<(), BusError> {
+        self.inner.publish_stats(stats)
+    }
     fn close(&self) {
         self.inner.close()
     }

@@ -8,7 +8,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use super::{Bus, BusError, Declared, Delivery, Payload, Publish, Receipts, Topic};
-use crate::core::msg::Outgoing;
+use crate::core::msg::{Outgoing, Stats};
 
 struct Subscription {
     id: u64,
@@ -27,6 +27,8 @@ struct State {
     alive: BTreeMap<(String, String), usize>,
     /// (site, producer, consumer) whose end of stream is confirmed.
     receipts: BTreeSet<(String, String, String)>,
+    /// The last stats snapshot of each (site, component).
+    stats: BTreeMap<(String, String), Stats>,
 }
 
 /// One in-process bus, shared by the [`MemoryBus`] handles made from it.
@@ -38,6 +40,16 @@ pub struct Hub {
 impl Hub {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// The last stats snapshot each component of `site` published.
+    pub fn stats(&self, site: &str) -> Vec<Stats> {
+        let st = self.inner.0.lock().unwrap_or_else(|e| e.into_inner());
+        st.stats
+            .iter()
+            .filter(|((s, _), _)| s == site)
+            .map(|(_, v)| v.clone())
+            .collect()
     }
 
     /// A handle on the hub for one site (as a zenoh session is one process's).
@@ -237,6 +249,13 @@ impl Bus for MemoryBus {
             producer: producer.to_string(),
             consumers,
         }))
+    }
+
+    fn publish_stats(&self, stats: &Stats) -> Result<(), BusError> {
+        let mut st = self.hub.inner.0.lock().unwrap_or_else(|e| e.into_inner());
+        st.stats
+            .insert((self.site.clone(), stats.component.clone()), stats.clone());
+        Ok(())
     }
 
     fn close(&self) {}

@@ -37,7 +37,7 @@ use thiserror::Error;
 
 pub use topic::Topic;
 
-use crate::core::msg::{AnyMessage, Data, Message, MsgError, Outgoing};
+use crate::core::msg::{AnyMessage, Data, Message, MsgError, Outgoing, Stats};
 
 /// `[bus]` section of a pipeline file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -62,6 +62,9 @@ pub struct BusConfig {
     /// Length of each component's input queue (messages).
     #[serde(default = "default_queue")]
     pub queue: usize,
+    /// Seconds between each component's stats snapshots on `stats/<component>` (0: none).
+    #[serde(default = "default_stats_every")]
+    pub stats_every: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -81,6 +84,9 @@ fn default_startup_timeout() -> f64 {
 fn default_queue() -> usize {
     1024
 }
+fn default_stats_every() -> f64 {
+    1.0
+}
 
 impl Default for BusConfig {
     fn default() -> Self {
@@ -91,6 +97,7 @@ impl Default for BusConfig {
             multicast_scouting: false,
             startup_timeout: default_startup_timeout(),
             queue: default_queue(),
+            stats_every: default_stats_every(),
         }
     }
 }
@@ -117,6 +124,9 @@ impl BusConfig {
         }
         if self.queue == 0 {
             out.push("queue must be > 0".into());
+        }
+        if !(self.stats_every >= 0.0 && self.stats_every.is_finite()) {
+            out.push(format!("stats_every = {} must be >= 0", self.stats_every));
         }
         out
     }
@@ -231,6 +241,10 @@ pub trait Bus: Send + Sync {
         producer: &str,
         consumers: BTreeSet<String>,
     ) -> Result<Box<dyn Receipts>, BusError>;
+
+    /// Publishes a component's counters on its stats key. Must never wait for a reader: a
+    /// snapshot a slow reader cannot take is dropped.
+    fn publish_stats(&self, stats: &Stats) -> Result<(), BusError>;
 
     /// Closes the bus; what is still in flight may be dropped (wait for receipts first).
     fn close(&self);

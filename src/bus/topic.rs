@@ -6,6 +6,7 @@
 //! | end of stream of one producer | `touchdown/<site>/<topic>` (the topic's root) |
 //! | a subscription to a topic | `touchdown/<site>/<topic>/**` (matches the root too) |
 //! | a component's liveliness token | `touchdown/<site>/health/<component>` |
+//! | a component's counters, every second | `touchdown/<site>/stats/<component>` |
 //! | a start-up probe of one producer | `touchdown/<site>/<topic>` (the root, encoding `touchdown.probe.v1`) |
 //! | a consumer's answer to it | `touchdown/<site>/ready/<producer>/<consumer>` |
 //! | a consumer's receipt of a producer's end of stream | `touchdown/<site>/done/<producer>/<consumer>` |
@@ -67,6 +68,16 @@ impl Topic {
 /// Liveliness token key of a component.
 pub fn health_key(site: &str, component: &str) -> String {
     format!("{PREFIX}/{site}/health/{component}")
+}
+
+/// Key a component's stats snapshots are published on.
+pub fn stats_key(site: &str, component: &str) -> String {
+    format!("{PREFIX}/{site}/stats/{component}")
+}
+
+/// Key expression matching every component's stats on a site.
+pub fn stats_all(site: &str) -> String {
+    format!("{PREFIX}/{site}/stats/*")
 }
 
 /// Key expression matching every component's liveliness token on a site.
@@ -147,6 +158,8 @@ mod tests {
         assert_eq!(t.vehicle_of("pad1", "touchdown/pad1/prediction/cv"), None);
         assert_eq!(Topic::Position.key("s", "v"), "touchdown/s/position/v");
         assert_eq!(health_key("s", "win"), "touchdown/s/health/win");
+        assert_eq!(stats_key("s", "win"), "touchdown/s/stats/win");
+        assert_eq!(stats_all("s"), "touchdown/s/stats/*");
         assert_eq!(ready_key("s", "win", "gan"), "touchdown/s/ready/win/gan");
         assert_eq!(ready_all("s", "win"), "touchdown/s/ready/win/*");
         assert_eq!(done_key("s", "win", "gan"), "touchdown/s/done/win/gan");

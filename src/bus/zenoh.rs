@@ -322,6 +322,20 @@ impl Bus for ZenohBus {
         }))
     }
 
+    fn publish_stats(&self, stats: &crate::core::msg::Stats) -> Result<(), BusError> {
+        let key = topic::stats_key(&self.site, &stats.component);
+        // Drop, not block: a monitor that cannot keep up must never slow the pipeline.
+        self.session
+            .put(key.clone(), stats.encode())
+            .encoding(encoding_of::<crate::core::msg::Stats>())
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| BusError::Put {
+                key,
+                why: e.to_string(),
+            })
+    }
+
     fn close(&self) {
         if let Err(e) = self.session.close().wait() {
             tracing::debug!(error = %e, "closing the zenoh session");

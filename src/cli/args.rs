@@ -96,6 +96,40 @@ pub enum Command {
     },
     /// Play recorded flights as live MAVLink aircraft over UDP (one system id per flight).
     Mavsim(MavsimArgs),
+    /// The wiring monitor: every vehicle arriving on a site and every component's counters.
+    Watch(WatchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct WatchArgs {
+    /// A pipeline file: its site, and its `[bus] listen` endpoints to connect to.
+    pub pipeline: Option<PathBuf>,
+    /// Site to watch (instead of, or overriding, the pipeline's).
+    #[arg(long)]
+    pub site: Option<String>,
+    /// zenoh endpoints to connect to (instead of the pipeline's listen endpoints).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Connect as a zenoh client (to a router) instead of a peer.
+    #[arg(long)]
+    pub client: bool,
+    /// Print one snapshot after `--wait` seconds and exit.
+    #[arg(long)]
+    pub once: bool,
+    #[arg(long, value_enum, default_value = "text")]
+    pub format: WatchFormat,
+    /// Seconds to listen before the snapshot of `--once`.
+    #[arg(long, default_value_t = 3.0)]
+    pub wait: f64,
+    /// Seconds between refreshes.
+    #[arg(long, default_value_t = 1.0)]
+    pub interval: f64,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum WatchFormat {
+    Text,
+    Json,
 }
 
 #[derive(Debug, clap::Args)]

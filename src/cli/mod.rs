@@ -10,6 +10,7 @@ mod flights;
 mod mavsim;
 mod report;
 mod run;
+mod watch;
 
 use anyhow::Result;
 
@@ -42,5 +43,6 @@ pub fn execute(cli: Cli) -> Result<()> {
         Command::Bench { what } => bench::execute(what),
         Command::Flights { what } => flights::execute(what),
         Command::Mavsim(args) => mavsim::execute(args),
+        Command::Watch(args) => watch::execute(args),
     }
 }

@@ -95,7 +95,7 @@ pub fn drive(
             if let Err(e) = io.finish() {
                 result = result.and(Err(e.into()));
             }
-            (result, io.counters().clone())
+            (result, io.counters())
         });
         // Fed from this thread while the component reads: a small queue makes the feeder wait.
         for (t, msgs) in inputs {

@@ -3,6 +3,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Display;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Instant;
 
 use tracing::{trace, warn};
@@ -55,7 +56,31 @@ pub struct Io {
     warned_pending: bool,
     inputs: Vec<Input>,
     output: Option<Box<dyn Publish>>,
-    counters: Counters,
+    /// Shared with the runtime's stats publisher, which reads it every second.
+    counters: Arc<Mutex<Counters>>,
+}
+
+/// What the stats publisher reads of a running component: its counters and its queue.
+#[derive(Clone)]
+pub struct Probe {
+    counters: Arc<Mutex<Counters>>,
+    queue: flume::Receiver<Delivery>,
+}
+
+impl Probe {
+    /// Its counters now.
+    pub fn counters(&self) -> Counters {
+        lock(&self.counters).clone()
+    }
+    /// Messages waiting in its queue, and the queue's length.
+    pub fn queue(&self) -> (usize, usize) {
+        (self.queue.len(), self.queue.capacity().unwrap_or(0))
+    }
+}
+
+/// The counters, even if a component panicked while holding them (they are plain numbers).
+fn lock(c: &Mutex<Counters>) -> MutexGuard<'_, Counters> {
+    c.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl Io {
@@ -82,7 +107,7 @@ impl Io {
                 .map(|(topic, pending)| Input { topic, pending })
                 .collect(),
             output,
-            counters: Counters::default(),
+            counters: Arc::new(Mutex::new(Counters::default())),
         }
     }
 
@@ -194,7 +219,7 @@ impl Io {
         self.warned_pending = true;
         for i in &self.inputs {
             if !i.pending.is_empty() {
-                warn!(topic = %i.topic, producers = ?i.pending, received = self.counters.received, "stopped before end of stream from");
+                warn!(topic = %i.topic, producers = ?i.pending, received = lock(&self.counters).received, "stopped before end of stream from");
             }
         }
     }
@@ -208,7 +233,7 @@ impl Io {
                 payload,
             } => {
                 self.inputs.get(input)?;
-                self.counters.received += 1;
+                lock(&self.counters).received += 1;
                 trace!(input, %vehicle, "received");
                 Some(Incoming {
                     input,
@@ -232,7 +257,7 @@ impl Io {
     pub fn publish<M: Data>(&mut self, vehicle: &str, msg: &M) -> Result<(), BusError> {
         if let Some(out) = self.output.as_mut() {
             out.put(vehicle, msg.outgoing())?;
-            self.counters.sent += 1;
+            lock(&self.counters).sent += 1;
         }
         Ok(())
     }
@@ -250,17 +275,20 @@ impl Io {
 
     /// Counts and logs a dropped message. Logs the first few of each reason, then every 1000th.
     pub fn drop_msg(&mut self, reason: &str, detail: impl Display) {
-        let n = self.counters.dropped.entry(reason.to_string()).or_insert(0);
-        *n += 1;
-        if *n <= 5 || (*n).is_multiple_of(1000) {
-            warn!(reason, count = *n, "dropped: {detail}");
+        let n = {
+            let mut c = lock(&self.counters);
+            let n = c.dropped.entry(reason.to_string()).or_insert(0);
+            *n += 1;
+            *n
+        };
+        if n <= 5 || n.is_multiple_of(1000) {
+            warn!(reason, count = n, "dropped: {detail}");
         }
     }
 
     /// Counts and logs a dropped message about a known vehicle (also counted per vehicle).
     pub fn drop_vehicle(&mut self, vehicle: &str, reason: &str, detail: impl Display) {
-        *self
-            .counters
+        *lock(&self.counters)
             .dropped_by_vehicle
             .entry(vehicle.to_string())
             .or_default()
@@ -272,12 +300,24 @@ impl Io {
     /// Adds `n` drops of `reason` counted before the component started (e.g. while loading a file).
     pub fn add_drops(&mut self, reason: &str, n: u64) {
         if n > 0 {
-            *self.counters.dropped.entry(reason.to_string()).or_insert(0) += n;
+            *lock(&self.counters)
+                .dropped
+                .entry(reason.to_string())
+                .or_insert(0) += n;
         }
     }
 
-    pub fn counters(&self) -> &Counters {
-        &self.counters
+    /// Its counters now.
+    pub fn counters(&self) -> Counters {
+        lock(&self.counters).clone()
+    }
+
+    /// A handle the stats publisher reads while the component runs.
+    pub fn probe(&self) -> Probe {
+        Probe {
+            counters: self.counters.clone(),
+            queue: self.rx.clone(),
+        }
     }
 
     /// Publishes end of stream on the output. Called by the runtime when `run` returns.

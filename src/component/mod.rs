@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use thiserror::Error;
 
 pub use context::{BuildCx, UpstreamDt};
-pub use io::{Counters, Incoming, Io, Recv};
+pub use io::{Counters, Incoming, Io, Probe, Recv};
 
 use crate::bus::{BusError, Topic};
 use crate::formats::FormatError;

@@ -228,6 +228,40 @@ impl Message for Probe {
     const SCHEMA: &'static str = "touchdown.probe.v1";
 }
 
+/// A component's counters, published every second on `touchdown/<site>/stats/<component>` (the
+/// wiring monitor's input: `touchdown watch`). Never on a data topic, never blocking.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stats {
+    pub site: String,
+    pub component: String,
+    /// The component's `type` in the pipeline file.
+    #[serde(rename = "type")]
+    pub type_name: String,
+    /// Messages taken from its inputs, and published on its output, so far.
+    pub received: u64,
+    pub sent: u64,
+    /// Dropped messages by reason.
+    pub dropped: std::collections::BTreeMap<String, u64>,
+    /// The same drops by vehicle, where the component knows it (live sources).
+    #[serde(default)]
+    pub dropped_by_vehicle:
+        std::collections::BTreeMap<String, std::collections::BTreeMap<String, u64>>,
+    /// Messages waiting in its input queue now, and the queue's length.
+    pub queue: u64,
+    pub queue_capacity: u64,
+    /// Seconds since it started.
+    pub running_s: f64,
+    /// The last snapshot, sent when it has ended.
+    pub ended: bool,
+    /// Host wall clock of the snapshot, ns.
+    pub at_ns: i64,
+}
+
+impl Message for Stats {
+    const SCHEMA: &'static str = "touchdown.stats.v1";
+}
+
 /// Host wall-clock time, ns since the Unix epoch.
 pub fn now_ns() -> i64 {
     std::time::SystemTime::now()
@@ -414,6 +448,20 @@ mod tests {
         });
         check_schema(&Probe {
             probe_from: "x".into(),
+        });
+        check_schema(&Stats {
+            site: "s".into(),
+            component: "c".into(),
+            type_name: "window".into(),
+            received: 1,
+            sent: 2,
+            dropped: [("jump".to_string(), 3)].into(),
+            dropped_by_vehicle: [("v".to_string(), [("jump".to_string(), 3)].into())].into(),
+            queue: 0,
+            queue_capacity: 1024,
+            running_s: 1.5,
+            ended: false,
+            at_ns: 0,
         });
     }
 

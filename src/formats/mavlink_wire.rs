@@ -160,15 +160,17 @@ fn check(
 /// `Truncated` refusal (a datagram is complete or lost; use [`StreamParser`] for a stream).
 pub fn parse_datagram(bytes: &[u8]) -> Vec<Result<Frame, Refusal>> {
     let mut out = Vec::new();
-    let used = scan(bytes, &mut out);
-    if used < bytes.len() {
+    let (used, resyncing) = scan(bytes, &mut out);
+    // An apparent frame start inside bytes already refused is part of them, not a new frame.
+    if used < bytes.len() && !resyncing {
         out.push(Err(Refusal::Truncated));
     }
     out
 }
 
-/// Scans complete frames; returns how many bytes were used (the rest begins an incomplete one).
-fn scan(bytes: &[u8], out: &mut Vec<Result<Frame, Refusal>>) -> usize {
+/// Scans complete frames; returns how many bytes were used (the rest begins an incomplete one)
+/// and whether that rest lies inside bytes already refused.
+fn scan(bytes: &[u8], out: &mut Vec<Result<Frame, Refusal>>) -> (usize, bool) {
     let mut at = 0;
     // After a refusal that resyncs byte by byte, the bytes up to the next frame are its own,
     // not fresh garbage.
@@ -180,6 +182,9 @@ fn scan(bytes: &[u8], out: &mut Vec<Result<Frame, Refusal>>) -> usize {
                 at += len;
                 in_garbage = false;
             }
+            // Resyncing inside refused bytes: an apparent frame there that fails is part of
+            // them (a corrupt frame is one refusal, however many 0xFD/0xFE bytes it holds).
+            Candidate::Refused(_, _) if in_garbage => at += 1,
             Candidate::Refused(Refusal::Garbage, skip) => {
                 if !in_garbage {
                     out.push(Err(Refusal::Garbage));
@@ -192,10 +197,10 @@ fn scan(bytes: &[u8], out: &mut Vec<Result<Frame, Refusal>>) -> usize {
                 at += skip;
                 in_garbage = skip == 1;
             }
-            Candidate::Incomplete => return at,
+            Candidate::Incomplete => return (at, in_garbage),
         }
     }
-    at
+    (at, in_garbage)
 }
 
 /// Frames from a byte stream (TCP) that arrives in arbitrary pieces.
@@ -210,7 +215,7 @@ impl StreamParser {
     pub fn push(&mut self, bytes: &[u8]) -> Vec<Result<Frame, Refusal>> {
         self.buf.extend_from_slice(bytes);
         let mut out = Vec::new();
-        let used = scan(&self.buf, &mut out);
+        let (used, _) = scan(&self.buf, &mut out);
         self.buf.drain(..used);
         out
     }
@@ -361,6 +366,11 @@ mod tests {
         bad[last] ^= 0xff;
         bad.extend(&good);
         assert_eq!(reasons(&bad), ["bad_crc", "frame"]);
+        // A corrupt frame whose bytes hold a frame start (0xFE) is one refusal, not two.
+        let mut fe = encode(MavlinkVersion::V2, header(0xFE), &lpn(0xFEFE));
+        let last = fe.len() - 1;
+        fe[last] ^= 0xff;
+        assert_eq!(reasons(&fe), ["bad_crc"]);
         // Truncated.
         assert_eq!(reasons(&good[..good.len() - 3]), ["truncated_frame"]);
         // An id common does not define (ardupilotmega's 150..=230 range), with any CRC.

@@ -45,7 +45,10 @@ pub enum MavsimError {
     #[error("UDP to {to}: {why}")]
     Socket { to: SocketAddr, why: String },
     #[error("{path}: {why}")]
-    Tlog { path: std::path::PathBuf, why: String },
+    Tlog {
+        path: std::path::PathBuf,
+        why: String,
+    },
     #[error("system id {0} is over 255, the most MAVLink 1 (and a u8 header) allows")]
     SysId(u32),
 }
@@ -148,7 +151,11 @@ pub fn run(
     let start = Instant::now();
     for f in 0..flights.len() {
         send(f, &heartbeat(), &mut sent)?;
-        send(f, &state(MavLandedState::MAV_LANDED_STATE_IN_AIR), &mut sent)?;
+        send(
+            f,
+            &state(MavLandedState::MAV_LANDED_STATE_IN_AIR),
+            &mut sent,
+        )?;
     }
     // Merge flights by time since their own first sample, as `replay` does.
     let t0: Vec<f64> = flights
@@ -175,7 +182,11 @@ pub fn run(
             let rel = ((tn - t0[f]) * 1e6).round() as i64;
             heap.push(Reverse((rel.max(rel_us), f, i + 1)));
         } else {
-            send(f, &state(MavLandedState::MAV_LANDED_STATE_ON_GROUND), &mut sent)?;
+            send(
+                f,
+                &state(MavLandedState::MAV_LANDED_STATE_ON_GROUND),
+                &mut sent,
+            )?;
         }
     }
     sent.seconds = start.elapsed().as_secs_f64();
@@ -231,7 +242,10 @@ mod tests {
         }
         assert_eq!(got.len(), 9);
         assert_eq!(got[4], (10, "LOCAL_POSITION_NED"));
-        assert_eq!(got.iter().filter(|g| g.1 == "EXTENDED_SYS_STATE").count(), 4);
+        assert_eq!(
+            got.iter().filter(|g| g.1 == "EXTENDED_SYS_STATE").count(),
+            4
+        );
         let logged = read_tlog(&std::fs::read(&tlog).unwrap());
         assert_eq!(logged.len(), 9);
         assert!(logged.iter().all(|r| r.frame.is_ok() && r.time_us > 0));

@@ -8,3 +8,4 @@ pub mod fit_gmr;
 pub mod labelled;
 pub mod mavsim;
 pub mod report;
+pub mod watch;

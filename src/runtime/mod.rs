@@ -23,7 +23,8 @@ use tracing::{Instrument, error, info, info_span};
 
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{Bus, BusError};
-use crate::component::{BuildError, Component, ComponentError, Counters, Io};
+use crate::component::{BuildError, Component, ComponentError, Counters, Io, Probe};
+use crate::core::msg::{Stats, now_ns};
 use crate::pipeline::{Entry, Pipeline, Role};
 
 #[derive(Debug, Error)]
@@ -148,7 +149,81 @@ pub fn run_on(
         .enable_all()
         .build()
         .map_err(|e| RunError::Runtime(e.to_string()))?;
-    let (reports, failed, signals) = rt.block_on(async {
+    let probes: Vec<(String, String, Probe)> = prepared
+        .iter()
+        .map(|(e, _, io, ..)| (e.id.clone(), e.type_name.clone(), io.probe()))
+        .collect();
+    let (stop_stats, stats_stopped) = flume::bounded::<()>(0);
+    let (reports, failed, signals) = std::thread::scope(|scope| {
+        if p.bus.stats_every > 0.0 {
+            let every = Duration::from_secs_f64(p.bus.stats_every);
+            let probes = &probes;
+            scope.spawn(move || publish_stats(bus, &p.site, probes, every, stats_stopped));
+        }
+        let out = run_components(&rt, prepared);
+        drop(stop_stats);
+        out
+    });
+    finish(bus, drains, declared, timeout, reports, failed, signals)
+}
+
+type Prepared<'p> = (
+    &'p Entry,
+    Box<dyn Component>,
+    Io,
+    Vec<crate::bus::Declared>,
+    flume::Sender<()>,
+);
+
+/// Publishes every component's counters every `every` until `stop` closes, then once more
+/// marked ended. A snapshot the bus cannot send is logged and skipped: stats never stop a run.
+fn publish_stats(
+    bus: &dyn Bus,
+    site: &str,
+    probes: &[(String, String, Probe)],
+    every: Duration,
+    stop: flume::Receiver<()>,
+) {
+    let started = Instant::now();
+    let mut next = started + every;
+    loop {
+        let ended = !matches!(
+            stop.recv_deadline(next),
+            Err(flume::RecvTimeoutError::Timeout)
+        );
+        for (id, type_name, probe) in probes {
+            let c = probe.counters();
+            let (queue, capacity) = probe.queue();
+            let stats = Stats {
+                site: site.to_string(),
+                component: id.clone(),
+                type_name: type_name.clone(),
+                received: c.received,
+                sent: c.sent,
+                dropped: c.dropped,
+                dropped_by_vehicle: c.dropped_by_vehicle,
+                queue: queue as u64,
+                queue_capacity: capacity as u64,
+                running_s: started.elapsed().as_secs_f64(),
+                ended,
+                at_ns: now_ns(),
+            };
+            if let Err(e) = bus.publish_stats(&stats) {
+                tracing::debug!(component = %id, "stats not published: {e}");
+            }
+        }
+        if ended {
+            return;
+        }
+        next += every;
+    }
+}
+
+type Outcome = (Vec<ComponentReport>, Vec<String>, u32);
+
+/// Runs the prepared components, each on a blocking thread, until they end.
+fn run_components(rt: &tokio::runtime::Runtime, prepared: Vec<Prepared>) -> Outcome {
+    rt.block_on(async {
         let mut running = Vec::new();
         for (e, c, mut io, subs, stop_tx) in prepared {
             let span = info_span!("component", id = %e.id, r#type = %e.type_name);
@@ -166,7 +241,7 @@ pub fn run_on(
                     Some(e) => error!(error = %e, "stopped with an error"),
                     None => info!(counters = ?io.counters(), seconds = secs, "ended"),
                 }
-                (io.counters().clone(), err, secs)
+                (io.counters(), err, secs)
             });
             running.push(Running {
                 id: e.id.clone(),
@@ -198,7 +273,19 @@ pub fn run_on(
             });
         }
         (reports, failed, signals)
-    });
+    })
+}
+
+/// After the components: waits for end-of-stream receipts, closes the bus, reports.
+fn finish(
+    bus: &dyn Bus,
+    drains: Vec<Box<dyn crate::bus::Receipts>>,
+    declared: Vec<crate::bus::Declared>,
+    timeout: Duration,
+    reports: Vec<ComponentReport>,
+    failed: Vec<String>,
+    signals: u32,
+) -> Result<Vec<ComponentReport>, RunError> {
     // Closing the bus drops what is still queued on its links: first let every consumer
     // confirm it has each producer's end of stream (and so all before it). Not after a second
     // signal, which asks to stop now.

@@ -10,6 +10,7 @@ mod demo_pipeline;
 mod gan_smoke;
 mod gmr_models;
 mod gmr_reference;
+mod mavlink_live;
 mod moved_binary;
 mod multiprocess;
 mod onnx_runtime;

@@ -1,0 +1,434 @@
+//! `touchdown watch`: the wiring monitor. From any process that reaches a site's zenoh bus, it
+//! shows what is arriving before any prediction is trusted: every vehicle seen (its source,
+//! message rate, last position, time since its last fix, drops by reason, and which models'
+//! predictions come back for it) and every component's counters (from `stats/<component>`).
+//!
+//! It only listens: positions and stats are decoded, predictions counted from their keys (the
+//! model and vehicle are key chunks), so its callbacks are cheap.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use zenoh::Wait;
+
+use crate::bus::topic::{PREFIX, stats_all};
+use crate::bus::zenoh::ZenohBus;
+use crate::bus::{BusConfig, BusError, Mode, Topic};
+use crate::core::msg::{Message, Position, Stats};
+
+/// Rates are over this last stretch of time.
+const RATE_WINDOW: Duration = Duration::from_secs(5);
+
+#[derive(Debug, Default)]
+struct VehicleSeen {
+    source: String,
+    first: Option<Instant>,
+    positions: u64,
+    recent: VecDeque<Instant>,
+    last: Option<(Instant, Position)>,
+    predictions: BTreeMap<String, (u64, Instant)>,
+}
+
+/// Everything heard so far.
+#[derive(Debug, Default)]
+pub struct Seen {
+    vehicles: BTreeMap<String, VehicleSeen>,
+    stats: BTreeMap<String, Stats>,
+    /// Samples on watched keys that did not decode.
+    pub undecoded: u64,
+}
+
+/// One vehicle in a snapshot.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct VehicleView {
+    pub vehicle: String,
+    pub source: String,
+    pub positions: u64,
+    /// Positions a second over the last 5 s.
+    pub rate_hz: f64,
+    pub last: Option<[f64; 3]>,
+    pub last_t_ns: Option<i64>,
+    pub track: Option<u32>,
+    pub landed: bool,
+    /// Seconds since its last position arrived here.
+    pub since_last_s: Option<f64>,
+    /// Drops by reason, summed over every component that names the vehicle.
+    pub dropped: BTreeMap<String, u64>,
+    /// Model → predictions received, and seconds since the last.
+    pub predictions: BTreeMap<String, PredictionsView>,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct PredictionsView {
+    pub count: u64,
+    pub since_last_s: f64,
+}
+
+/// What `watch --once --format json` prints.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Snapshot {
+    pub site: String,
+    pub vehicles: Vec<VehicleView>,
+    pub components: Vec<Stats>,
+    pub undecoded: u64,
+}
+
+impl Seen {
+    fn position(&mut self, p: Position, now: Instant) {
+        let v = self.vehicles.entry(p.vehicle.clone()).or_default();
+        v.source.clone_from(&p.source);
+        v.positions += 1;
+        v.first.get_or_insert(now);
+        v.recent.push_back(now);
+        while v
+            .recent
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > RATE_WINDOW)
+        {
+            v.recent.pop_front();
+        }
+        v.last = Some((now, p));
+    }
+
+    fn prediction(&mut self, model: &str, vehicle: &str, now: Instant) {
+        let v = self.vehicles.entry(vehicle.to_string()).or_default();
+        let e = v.predictions.entry(model.to_string()).or_insert((0, now));
+        e.0 += 1;
+        e.1 = now;
+    }
+
+    /// The state as of `now`.
+    pub fn snapshot(&self, site: &str, now: Instant) -> Snapshot {
+        let mut vehicles: Vec<VehicleView> = self
+            .vehicles
+            .iter()
+            .map(|(id, v)| {
+                let mut dropped = BTreeMap::new();
+                for s in self.stats.values() {
+                    for (reason, n) in s.dropped_by_vehicle.get(id).into_iter().flatten() {
+                        *dropped.entry(reason.clone()).or_insert(0) += n;
+                    }
+                }
+                let recent = v
+                    .recent
+                    .iter()
+                    .filter(|t| now.duration_since(**t) <= RATE_WINDOW)
+                    .count();
+                VehicleView {
+                    vehicle: id.clone(),
+                    source: v.source.clone(),
+                    positions: v.positions,
+                    // Over the last 5 s, or since first heard if that is shorter.
+                    rate_hz: v
+                        .first
+                        .map(|f| now.duration_since(f).min(RATE_WINDOW).as_secs_f64())
+                        .filter(|s| *s > 0.0)
+                        .map_or(0.0, |s| recent as f64 / s),
+                    last: v.last.as_ref().map(|(_, p)| p.point()),
+                    last_t_ns: v.last.as_ref().map(|(_, p)| p.t_ns),
+                    track: v.last.as_ref().map(|(_, p)| p.track),
+                    landed: v.last.as_ref().is_some_and(|(_, p)| p.end_of_track),
+                    since_last_s: v
+                        .last
+                        .as_ref()
+                        .map(|(t, _)| now.duration_since(*t).as_secs_f64()),
+                    dropped,
+                    predictions: v
+                        .predictions
+                        .iter()
+                        .map(|(m, (n, t))| {
+                            (
+                                m.clone(),
+                                PredictionsView {
+                                    count: *n,
+                                    since_last_s: now.duration_since(*t).as_secs_f64(),
+                                },
+                            )
+                        })
+                        .collect(),
+                }
+            })
+            .collect();
+        // Vehicles known only from a component's drops (never a position through) count too.
+        for s in self.stats.values() {
+            for (id, reasons) in &s.dropped_by_vehicle {
+                if !self.vehicles.contains_key(id) && !vehicles.iter().any(|v| &v.vehicle == id) {
+                    vehicles.push(VehicleView {
+                        vehicle: id.clone(),
+                        source: s.component.clone(),
+                        positions: 0,
+                        rate_hz: 0.0,
+                        last: None,
+                        last_t_ns: None,
+                        track: None,
+                        landed: false,
+                        since_last_s: None,
+                        dropped: reasons.clone(),
+                        predictions: BTreeMap::new(),
+                    });
+                }
+            }
+        }
+        vehicles.sort_by(|a, b| a.vehicle.cmp(&b.vehicle));
+        Snapshot {
+            site: site.to_string(),
+            vehicles,
+            components: self.stats.values().cloned().collect(),
+            undecoded: self.undecoded,
+        }
+    }
+}
+
+fn lock(s: &Mutex<Seen>) -> MutexGuard<'_, Seen> {
+    s.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A live watch of one site: its subscriptions feed [`Seen`] until it is dropped.
+pub struct Watch {
+    bus: ZenohBus,
+    site: String,
+    seen: Arc<Mutex<Seen>>,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl Watch {
+    /// Connects to `connect` (zenoh endpoints; a router or any process of the site) and starts
+    /// listening. Listens on no endpoint itself.
+    pub fn open(site: &str, connect: &[String], mode: Mode) -> Result<Self, BusError> {
+        let cfg = BusConfig {
+            mode,
+            listen: Vec::new(),
+            connect: connect.to_vec(),
+            ..BusConfig::default()
+        };
+        let bus = ZenohBus::open(&cfg, site)?;
+        let seen = Arc::new(Mutex::new(Seen::default()));
+        let mut subs = Vec::new();
+        let declare = |key: String, f: Box<dyn Fn(zenoh::sample::Sample) + Send + Sync>| {
+            bus.session()
+                .declare_subscriber(key.clone())
+                .callback(f)
+                .wait()
+                .map_err(|e| BusError::Declare {
+                    what: "watch subscriber",
+                    key,
+                    why: e.to_string(),
+                })
+        };
+        {
+            let seen = seen.clone();
+            let site = site.to_string();
+            subs.push(declare(
+                Topic::Position.subscription(&site),
+                Box::new(move |s| {
+                    if Topic::Position
+                        .vehicle_of(&site, s.key_expr().as_str())
+                        .is_none()
+                    {
+                        return; // end of stream or a probe on the topic's root
+                    }
+                    let now = Instant::now();
+                    match Position::decode(&s.payload().to_bytes()) {
+                        Ok(p) => lock(&seen).position(p, now),
+                        Err(_) => lock(&seen).undecoded += 1,
+                    }
+                }),
+            )?);
+        }
+        {
+            let seen = seen.clone();
+            let prefix = format!("{PREFIX}/{site}/prediction/");
+            subs.push(declare(
+                format!("{prefix}**"),
+                Box::new(move |s| {
+                    let key = s.key_expr().as_str();
+                    if let Some((model, vehicle)) =
+                        key.strip_prefix(&prefix).and_then(|r| r.split_once('/'))
+                    {
+                        lock(&seen).prediction(model, vehicle, Instant::now());
+                    }
+                }),
+            )?);
+        }
+        {
+            let seen = seen.clone();
+            subs.push(declare(
+                stats_all(site),
+                Box::new(move |s| match Stats::decode(&s.payload().to_bytes()) {
+                    Ok(st) => {
+                        lock(&seen).stats.insert(st.component.clone(), st);
+                    }
+                    Err(_) => lock(&seen).undecoded += 1,
+                }),
+            )?);
+        }
+        Ok(Self {
+            bus,
+            site: site.to_string(),
+            seen,
+            _subs: subs,
+        })
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        lock(&self.seen).snapshot(&self.site, Instant::now())
+    }
+
+    pub fn close(self) {
+        use crate::bus::Bus;
+        drop(self._subs);
+        self.bus.close();
+    }
+}
+
+/// The snapshot as the text `watch` refreshes in place.
+pub fn render(s: &Snapshot) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(out, "touchdown watch: site {}", s.site);
+    let _ = writeln!(
+        out,
+        "\n{:<16} {:<10} {:>8} {:>7} {:>28} {:>6} {:>8}  {:<24} predictions",
+        "vehicle", "source", "fixes", "Hz", "last (x, y, z)", "track", "since s", "dropped"
+    );
+    for v in &s.vehicles {
+        let last = v
+            .last
+            .map(|p| format!("({:.2}, {:.2}, {:.2})", p[0], p[1], p[2]))
+            .unwrap_or_else(|| "-".into());
+        let dropped: Vec<String> = v.dropped.iter().map(|(r, n)| format!("{r}={n}")).collect();
+        let preds: Vec<String> = v
+            .predictions
+            .iter()
+            .map(|(m, p)| format!("{m}={} ({:.1}s)", p.count, p.since_last_s))
+            .collect();
+        let _ = writeln!(
+            out,
+            "{:<16} {:<10} {:>8} {:>7.1} {:>28} {:>6} {:>8}  {:<24} {}",
+            v.vehicle,
+            v.source,
+            v.positions,
+            v.rate_hz,
+            last,
+            v.track.map(|t| t.to_string()).unwrap_or_else(|| "-".into())
+                + if v.landed { " (landed)" } else { "" },
+            v.since_last_s
+                .map(|t| format!("{t:.1}"))
+                .unwrap_or_else(|| "-".into()),
+            if dropped.is_empty() {
+                "-".into()
+            } else {
+                dropped.join(" ")
+            },
+            if preds.is_empty() {
+                "none".into()
+            } else {
+                preds.join(" ")
+            },
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\n{:<12} {:<10} {:>10} {:>10} {:>11}  dropped",
+        "component", "type", "received", "sent", "queue"
+    );
+    for c in &s.components {
+        let dropped: Vec<String> = c.dropped.iter().map(|(r, n)| format!("{r}={n}")).collect();
+        let _ = writeln!(
+            out,
+            "{:<12} {:<10} {:>10} {:>10} {:>11}  {}{}",
+            c.component,
+            c.type_name,
+            c.received,
+            c.sent,
+            format!("{}/{}", c.queue, c.queue_capacity),
+            if dropped.is_empty() {
+                "-".into()
+            } else {
+                dropped.join(" ")
+            },
+            if c.ended { "  (ended)" } else { "" },
+        );
+    }
+    if s.undecoded > 0 {
+        let _ = writeln!(out, "\n{} samples did not decode", s.undecoded);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pos(vehicle: &str, t: i64) -> Position {
+        Position {
+            site: "s".into(),
+            vehicle: vehicle.into(),
+            source: "mav".into(),
+            frame: "site-enu".into(),
+            t_ns: t,
+            recv_ns: 0,
+            seq: 0,
+            track: 0,
+            end_of_track: false,
+            x: 1.0,
+            y: 2.0,
+            z: 3.0,
+        }
+    }
+
+    #[test]
+    fn a_snapshot_joins_positions_predictions_and_drops_per_vehicle() {
+        let mut seen = Seen::default();
+        let t0 = Instant::now();
+        for i in 0..10 {
+            seen.position(pos("a", i), t0 + Duration::from_millis(100 * i as u64));
+        }
+        seen.prediction("cv", "a", t0);
+        seen.stats.insert(
+            "mav".into(),
+            Stats {
+                site: "s".into(),
+                component: "mav".into(),
+                type_name: "mavlink".into(),
+                received: 0,
+                sent: 10,
+                dropped: [("jump".to_string(), 2)].into(),
+                dropped_by_vehicle: [
+                    ("a".to_string(), [("jump".to_string(), 2)].into()),
+                    (
+                        "ghost".to_string(),
+                        [("rate_limited".to_string(), 7)].into(),
+                    ),
+                ]
+                .into(),
+                queue: 0,
+                queue_capacity: 0,
+                running_s: 1.0,
+                ended: false,
+                at_ns: 0,
+            },
+        );
+        let s = seen.snapshot("s", t0 + Duration::from_secs(1));
+        assert_eq!(s.vehicles.len(), 2);
+        let a = &s.vehicles[0];
+        assert_eq!(
+            (a.positions, a.last, a.last_t_ns),
+            (10, Some([1.0, 2.0, 3.0]), Some(9))
+        );
+        assert!(
+            (a.rate_hz - 10.0).abs() < 1e-9,
+            "10 fixes in the 1 s since first heard"
+        );
+        assert_eq!(a.dropped.get("jump"), Some(&2));
+        assert_eq!(a.predictions["cv"].count, 1);
+        assert_eq!(s.vehicles[1].dropped.get("rate_limited"), Some(&7));
+        let text = render(&s);
+        assert!(
+            text.contains("jump=2") && text.contains("cv=1") && text.contains("ghost"),
+            "{text}"
+        );
+    }
+}
