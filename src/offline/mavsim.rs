@@ -1,6 +1,6 @@
 //! `touchdown mavsim`: recorded flights played as live MAVLink aircraft, so the `mavlink` source
-//! can be run end to end with no hardware. Each flight is one aircraft (system id `first_sysid`
-//! + its index, component 1), all starting together and paced by their own times (times
+//! can be run end to end with no hardware. Each flight is one aircraft (system id: `first_sysid`
+//! plus its index; component 1), all starting together and paced by their own times (times
 //! `speed`; 0 = as fast as the socket takes them). Each sends a HEARTBEAT and
 //! `EXTENDED_SYS_STATE` IN_AIR first, then every sample as one `LOCAL_POSITION_NED` (site ENU
 //! to NED) or `GLOBAL_POSITION_INT` (site ENU to WGS-84 around `origin`) datagram, then
