@@ -382,6 +382,46 @@ mod tests {
         assert_eq!(reasons(&unknown), ["unknown_message", "frame"]);
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(512))]
+
+        /// Any bytes: no panic, and every refusal is one of the named reasons.
+        #[test]
+        fn any_bytes_parse_without_panic(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..600)) {
+            for r in parse_datagram(&bytes) {
+                if let Err(e) = r {
+                    proptest::prop_assert!(!e.reason().is_empty());
+                }
+            }
+            let mut p = StreamParser::default();
+            for chunk in bytes.chunks(7) {
+                let _ = p.push(chunk);
+            }
+        }
+
+        /// One byte of a valid frame changed: the frame is refused (its CRC-16 catches every
+        /// single-byte error; a changed start byte makes no frame), never delivered altered.
+        #[test]
+        fn a_corrupted_byte_is_never_a_different_frame(
+            x in proptest::prelude::any::<f32>(),
+            t in proptest::prelude::any::<u32>(),
+            v2 in proptest::prelude::any::<bool>(),
+            at in 0usize..64,
+            xor in 1u8..=255,
+        ) {
+            let version = if v2 { MavlinkVersion::V2 } else { MavlinkVersion::V1 };
+            let msg = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: t, x, y: 1.0, z: -1.0, vx: 0.0, vy: 0.0, vz: 0.0,
+            });
+            let good = encode(version, header(5), &msg);
+            let mut bad = good.clone();
+            let i = at % bad.len();
+            bad[i] ^= xor;
+            let got = parse_datagram(&bad);
+            proptest::prop_assert!(got.iter().all(|r| r.is_err()), "byte {i} ^ {xor:#x} came through: {got:?}");
+        }
+    }
+
     #[test]
     fn a_stream_keeps_a_partial_frame_for_the_next_read() {
         let mut bytes = encode(MavlinkVersion::V1, header(1), &lpn(1));

@@ -4,6 +4,7 @@
 
 pub mod admission;
 pub mod mavlink;
+pub mod natnet;
 pub mod replay;
 pub mod simulate;
 
@@ -14,10 +15,11 @@ pub enum SourceConfig {
     Replay(replay::ReplayConfig),
     Simulate(simulate::SimulateConfig),
     Mavlink(Box<mavlink::MavlinkConfig>),
+    Natnet(Box<natnet::NatnetConfig>),
 }
 
 impl SourceConfig {
-    pub const TYPES: &'static [&'static str] = &["replay", "simulate", "mavlink"];
+    pub const TYPES: &'static [&'static str] = &["replay", "simulate", "mavlink", "natnet"];
 
     pub fn parse(type_name: &str, t: toml::Table) -> Result<Self, String> {
         let v = toml::Value::Table(t);
@@ -26,6 +28,7 @@ impl SourceConfig {
             "replay" => v.try_into().map(Self::Replay).map_err(e),
             "simulate" => v.try_into().map(Self::Simulate).map_err(e),
             "mavlink" => v.try_into().map(|c| Self::Mavlink(Box::new(c))).map_err(e),
+            "natnet" => v.try_into().map(|c| Self::Natnet(Box::new(c))).map_err(e),
             other => Err(format!(
                 "unknown source type {other:?} (known: {:?})",
                 Self::TYPES
@@ -38,6 +41,7 @@ impl SourceConfig {
             Self::Replay(c) => c.problems(),
             Self::Simulate(c) => c.problems(),
             Self::Mavlink(c) => c.problems(),
+            Self::Natnet(c) => c.problems(),
         }
     }
 
@@ -46,6 +50,7 @@ impl SourceConfig {
             Self::Replay(c) => Box::new(c.build(cx)?),
             Self::Simulate(c) => Box::new(c.build(cx)?),
             Self::Mavlink(c) => Box::new(c.build(cx)?),
+            Self::Natnet(c) => Box::new(c.build(cx)?),
         })
     }
 }

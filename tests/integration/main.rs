@@ -13,6 +13,7 @@ mod gmr_reference;
 mod mavlink_live;
 mod moved_binary;
 mod multiprocess;
+mod natnet_live;
 mod onnx_runtime;
 mod ops_behaviour;
 mod peer_python;
