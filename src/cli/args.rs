@@ -284,6 +284,23 @@ pub enum FitCommand {
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// Positions per second the mavlink source takes from loopback UDP, lost and CPU, at each
+    /// target rate (median of --repeat runs each).
+    Mavlink {
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "5000,20000,50000,100000,200000"
+        )]
+        rates: Vec<f64>,
+        /// Seconds of sending at each rate.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 100)]
+        aircraft: u32,
+        #[arg(long, default_value_t = 3)]
+        repeat: usize,
+    },
     /// Positions per second of a whole in-process pipeline run (sources to Parquet).
     Pipeline {
         pipeline: PathBuf,

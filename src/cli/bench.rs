@@ -18,6 +18,12 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             out,
             args,
         } => bench_pipeline(&pipeline, repeat, &out, &args),
+        BenchCommand::Mavlink {
+            rates,
+            seconds,
+            aircraft,
+            repeat,
+        } => bench_mavlink(&rates, seconds, aircraft, repeat),
         BenchCommand::Gan {
             model,
             data,
@@ -346,6 +352,45 @@ fn bench_score(dir: &Path, data: &Path, batches: &[usize], repeat: usize) -> Res
             Ok::<_, touchdown::predict::onnx::OnnxError>(())
         })?;
         println!("| {b} | {} | {:.1} | {:.0} |", 4 * b, m * 1e6, 1.0 / m);
+    }
+    Ok(())
+}
+
+/// The mavlink source on loopback: each rate `repeat` times, medians side by side.
+fn bench_mavlink(rates: &[f64], seconds: f64, aircraft: u32, repeat: usize) -> Result<()> {
+    use touchdown::offline::bench::median;
+    use touchdown::offline::bench_mavlink::run_once;
+    if aircraft == 0 || repeat == 0 || !(seconds > 0.0) {
+        anyhow::bail!("--aircraft, --repeat and --seconds must be > 0");
+    }
+    println!(
+        "mavlink source, loopback UDP, {aircraft} aircraft, {seconds} s a run, median of {repeat} runs (runs interleaved across rates)"
+    );
+    let mut rows: Vec<Vec<touchdown::offline::bench_mavlink::MavlinkBenchRow>> =
+        vec![Vec::new(); rates.len()];
+    for _ in 0..repeat {
+        for (i, r) in rates.iter().enumerate() {
+            rows[i].push(run_once(*r, seconds, aircraft)?);
+        }
+    }
+    println!(
+        "| target /s | sent /s | published | lost (max of runs) | lost % | source CPU (core) | CPU µs/position |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for (r, runs) in rates.iter().zip(&rows) {
+        let m = |f: &dyn Fn(&touchdown::offline::bench_mavlink::MavlinkBenchRow) -> f64| {
+            median(&runs.iter().map(f).collect::<Vec<f64>>())
+        };
+        let lost_max = runs.iter().map(|x| x.lost).max().unwrap_or(0);
+        println!(
+            "| {r:.0} | {:.0} | {:.0} | {} | {:.3} | {:.3} | {:.2} |",
+            m(&|x| x.send_hz),
+            m(&|x| x.published as f64),
+            lost_max,
+            m(&|x| 100.0 * x.lost as f64 / x.sent.max(1) as f64),
+            m(&|x| x.cpu_core_fraction),
+            m(&|x| x.cpu_us_per_position),
+        );
     }
     Ok(())
 }
