@@ -105,7 +105,7 @@ pub fn run_once(
         let driven = drive(Box::new(source), "bench", &[], Some(&Topic::Position), 1024);
         let (cpu, secs) = sender
             .join()
-            .unwrap_or_else(|_| Ok((Duration::ZERO, 0.0)))?;
+            .map_err(|_| std::io::Error::other("the sender thread panicked"))??;
         Ok::<_, BenchError>((driven?, cpu, secs))
     })?;
     let process = cpu0.elapsed();
