@@ -360,7 +360,7 @@ fn bench_score(dir: &Path, data: &Path, batches: &[usize], repeat: usize) -> Res
 fn bench_mavlink(rates: &[f64], seconds: f64, aircraft: u32, repeat: usize) -> Result<()> {
     use touchdown::offline::bench::median;
     use touchdown::offline::bench_mavlink::run_once;
-    if aircraft == 0 || repeat == 0 || !(seconds > 0.0) {
+    if aircraft == 0 || repeat == 0 || seconds.is_nan() || seconds <= 0.0 {
         anyhow::bail!("--aircraft, --repeat and --seconds must be > 0");
     }
     println!(
