@@ -16,6 +16,15 @@ export TOUCHDOWN_PYTHON="$ROOT/.venv/bin/python"
 
 log() { printf '\033[1m[ops]\033[0m %s\n' "$*" >&2; }
 
+# System tools the tests use: iproute2's `ip` makes the network namespace of the NatNet
+# multicast test (Debian's package, installed when missing and this is root).
+ensure_system() {
+  if ! command -v ip >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    log "installing iproute2 (Debian)"
+    apt-get install -y -qq iproute2 >/dev/null || { apt-get update -qq && apt-get install -y -qq iproute2 >/dev/null; }
+  fi
+}
+
 # Rust toolchain components the scripts use.
 ensure_rust() {
   command -v cargo >/dev/null || { echo "cargo not found: install Rust (rustup) first" >&2; exit 1; }
