@@ -58,13 +58,24 @@ pub struct Io {
     output: Option<Box<dyn Publish>>,
     /// Shared with the runtime's stats publisher, which reads it every second.
     counters: Arc<Mutex<Counters>>,
+    life: Arc<Mutex<Life>>,
+}
+
+/// What the stats publisher sees of a component's life: its queue while it runs (never after:
+/// a queue kept open would let a producer block forever on a consumer that has ended), when it
+/// started and when it ended.
+struct Life {
+    queue: Option<flume::Receiver<Delivery>>,
+    capacity: usize,
+    started: Instant,
+    ended: Option<Instant>,
 }
 
 /// What the stats publisher reads of a running component: its counters and its queue.
 #[derive(Clone)]
 pub struct Probe {
     counters: Arc<Mutex<Counters>>,
-    queue: flume::Receiver<Delivery>,
+    life: Arc<Mutex<Life>>,
 }
 
 impl Probe {
@@ -72,9 +83,19 @@ impl Probe {
     pub fn counters(&self) -> Counters {
         lock(&self.counters).clone()
     }
-    /// Messages waiting in its queue, and the queue's length.
+    /// Messages waiting in its queue (0 once it has ended), and the queue's length.
     pub fn queue(&self) -> (usize, usize) {
-        (self.queue.len(), self.queue.capacity().unwrap_or(0))
+        let l = self.life.lock().unwrap_or_else(|e| e.into_inner());
+        (l.queue.as_ref().map_or(0, |q| q.len()), l.capacity)
+    }
+    /// Seconds it has run (until it ended), and whether it has.
+    pub fn running(&self) -> (f64, bool) {
+        let l = self.life.lock().unwrap_or_else(|e| e.into_inner());
+        let until = l.ended.unwrap_or_else(Instant::now);
+        (
+            until.duration_since(l.started).as_secs_f64(),
+            l.ended.is_some(),
+        )
     }
 }
 
@@ -95,6 +116,12 @@ impl Io {
         inputs: Vec<(Topic, BTreeSet<String>)>,
         output: Option<Box<dyn Publish>>,
     ) -> Self {
+        let life = Life {
+            capacity: rx.capacity().unwrap_or(0),
+            queue: Some(rx.clone()),
+            started: Instant::now(),
+            ended: None,
+        };
         Self {
             id: id.to_string(),
             site: site.to_string(),
@@ -108,6 +135,7 @@ impl Io {
                 .collect(),
             output,
             counters: Arc::new(Mutex::new(Counters::default())),
+            life: Arc::new(Mutex::new(life)),
         }
     }
 
@@ -316,15 +344,29 @@ impl Io {
     pub fn probe(&self) -> Probe {
         Probe {
             counters: self.counters.clone(),
-            queue: self.rx.clone(),
+            life: self.life.clone(),
         }
+    }
+
+    /// The component has ended: its queue is no longer held for the stats publisher.
+    fn ended(&self) {
+        let mut l = self.life.lock().unwrap_or_else(|e| e.into_inner());
+        l.queue = None;
+        l.ended.get_or_insert_with(Instant::now);
     }
 
     /// Publishes end of stream on the output. Called by the runtime when `run` returns.
     pub fn finish(&mut self) -> Result<(), BusError> {
+        self.ended();
         match &mut self.output {
             Some(out) => out.end(&self.id),
             None => Ok(()),
         }
+    }
+}
+
+impl Drop for Io {
+    fn drop(&mut self) {
+        self.ended();
     }
 }

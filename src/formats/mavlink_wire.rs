@@ -156,57 +156,72 @@ fn check(
     }
 }
 
-/// Every frame in `bytes` and every refusal, in order. A frame cut off at the end is one
-/// `Truncated` refusal (a datagram is complete or lost; use [`StreamParser`] for a stream).
+/// Every frame in `bytes` and every refusal, in order. A datagram is complete: a frame start
+/// whose frame would run past its end is one `Truncated` refusal, and scanning goes on after it
+/// (a stray 0xFD/0xFE byte must not hide the frames behind it).
 pub fn parse_datagram(bytes: &[u8]) -> Vec<Result<Frame, Refusal>> {
     let mut out = Vec::new();
-    let (used, resyncing) = scan(bytes, &mut out);
-    // An apparent frame start inside bytes already refused is part of them, not a new frame.
-    if used < bytes.len() && !resyncing {
-        out.push(Err(Refusal::Truncated));
-    }
+    let mut in_garbage = false;
+    scan(bytes, &mut out, &mut in_garbage, true);
     out
 }
 
-/// Scans complete frames; returns how many bytes were used (the rest begins an incomplete one)
-/// and whether that rest lies inside bytes already refused.
-fn scan(bytes: &[u8], out: &mut Vec<Result<Frame, Refusal>>) -> (usize, bool) {
+/// Scans `bytes` for frames. `in_garbage`: resyncing inside refused bytes, where an apparent
+/// frame that fails is part of them (a corrupt frame is one refusal, however many 0xFD/0xFE it
+/// holds); kept across calls by a stream. `complete`: no more bytes will follow (a datagram).
+/// Returns how many bytes were used; with `complete = false` the rest starts an incomplete
+/// frame, kept for the next read.
+fn scan(
+    bytes: &[u8],
+    out: &mut Vec<Result<Frame, Refusal>>,
+    in_garbage: &mut bool,
+    complete: bool,
+) -> usize {
     let mut at = 0;
-    // After a refusal that resyncs byte by byte, the bytes up to the next frame are its own,
-    // not fresh garbage.
-    let mut in_garbage = false;
     while at < bytes.len() {
         match parse_one(&bytes[at..]) {
             Candidate::Frame(f, len) => {
                 out.push(Ok(*f));
                 at += len;
-                in_garbage = false;
+                *in_garbage = false;
             }
-            // Resyncing inside refused bytes: an apparent frame there that fails is part of
-            // them (a corrupt frame is one refusal, however many 0xFD/0xFE bytes it holds).
-            Candidate::Refused(_, _) if in_garbage => at += 1,
-            Candidate::Refused(Refusal::Garbage, skip) => {
-                if !in_garbage {
-                    out.push(Err(Refusal::Garbage));
-                    in_garbage = true;
-                }
-                at += skip;
+            Candidate::Incomplete if !complete => return at,
+            Candidate::Incomplete | Candidate::Refused(..) if *in_garbage => at += 1,
+            Candidate::Incomplete => {
+                out.push(Err(Refusal::Truncated));
+                *in_garbage = true;
+                at += 1;
+            }
+            // An unknown id's length is believed only if the next frame (or the end) follows it;
+            // otherwise the start byte was a stray one.
+            Candidate::Refused(Refusal::UnknownMessage, len)
+                if at + len == bytes.len()
+                    || matches!(bytes.get(at + len), Some(&MAV_STX | &MAV_STX_V2)) =>
+            {
+                out.push(Err(Refusal::UnknownMessage));
+                at += len;
+            }
+            Candidate::Refused(Refusal::UnknownMessage, _)
+            | Candidate::Refused(Refusal::Garbage, _) => {
+                out.push(Err(Refusal::Garbage));
+                *in_garbage = true;
+                at += 1;
             }
             Candidate::Refused(r, skip) => {
                 out.push(Err(r));
                 at += skip;
-                in_garbage = skip == 1;
+                *in_garbage = skip == 1;
             }
-            Candidate::Incomplete => return (at, in_garbage),
         }
     }
-    (at, in_garbage)
+    at
 }
 
 /// Frames from a byte stream (TCP) that arrives in arbitrary pieces.
 #[derive(Debug, Default)]
 pub struct StreamParser {
     buf: Vec<u8>,
+    in_garbage: bool,
 }
 
 impl StreamParser {
@@ -215,7 +230,7 @@ impl StreamParser {
     pub fn push(&mut self, bytes: &[u8]) -> Vec<Result<Frame, Refusal>> {
         self.buf.extend_from_slice(bytes);
         let mut out = Vec::new();
-        let (used, _) = scan(&self.buf, &mut out);
+        let used = scan(&self.buf, &mut out, &mut self.in_garbage, false);
         self.buf.drain(..used);
         out
     }
@@ -263,18 +278,6 @@ pub fn read_tlog(bytes: &[u8]) -> Vec<TlogRecord> {
         let body = &bytes[at + 8..];
         let (frame, used) = match parse_one(body) {
             Candidate::Frame(f, len) => (Ok(*f), 8 + len),
-            Candidate::Refused(Refusal::Garbage, _) | Candidate::Refused(Refusal::BadCrc, _) => {
-                if !in_garbage {
-                    out.push(TlogRecord {
-                        time_us,
-                        frame: Err(Refusal::Garbage),
-                    });
-                    in_garbage = true;
-                }
-                at += 1;
-                continue;
-            }
-            Candidate::Refused(r, len) => (Err(r), 8 + len),
             Candidate::Incomplete => {
                 out.push(TlogRecord {
                     time_us,
@@ -282,6 +285,28 @@ pub fn read_tlog(bytes: &[u8]) -> Vec<TlogRecord> {
                 });
                 return out;
             }
+            // A frame whose length cannot be trusted (its bytes are wrong): counted once, then
+            // the next record is searched for byte by byte.
+            Candidate::Refused(
+                r @ (Refusal::Garbage | Refusal::BadCrc | Refusal::UnsupportedFlags),
+                _,
+            ) => {
+                if !in_garbage {
+                    out.push(TlogRecord {
+                        time_us,
+                        frame: Err(r),
+                    });
+                    in_garbage = true;
+                }
+                at += 1;
+                continue;
+            }
+            // Resyncing: an unknown id at an arbitrary offset is no record.
+            Candidate::Refused(..) if in_garbage => {
+                at += 1;
+                continue;
+            }
+            Candidate::Refused(r, len) => (Err(r), 8 + len),
         };
         in_garbage = false;
         out.push(TlogRecord { time_us, frame });
@@ -397,6 +422,33 @@ mod tests {
             for chunk in bytes.chunks(7) {
                 let _ = p.push(chunk);
             }
+        }
+
+        /// Garbage of any bytes (0xFD/0xFE included) before a valid frame never hides it.
+        #[test]
+        fn garbage_never_hides_the_frame_after_it(
+            first in 0u8..=0xFC,
+            junk in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..300),
+            t in proptest::prelude::any::<u32>(),
+            v2 in proptest::prelude::any::<bool>(),
+        ) {
+            let version = if v2 { MavlinkVersion::V2 } else { MavlinkVersion::V1 };
+            let mut bytes = vec![first];
+            bytes.extend(&junk);
+            bytes.extend(encode(version, header(9), &lpn(t)));
+            let got = parse_datagram(&bytes);
+            let found = got.iter().any(|r| matches!(r, Ok(f) if f.system_id == 9
+                && matches!(&f.msg, MavMessage::LOCAL_POSITION_NED(d) if d.time_boot_ms == t)));
+            proptest::prop_assert!(found, "{got:?}");
+            // A stream holds a false start until its claimed length has arrived (at most one
+            // frame, 280 bytes): the stream goes on here, as a live one does.
+            bytes.extend([0u8; 300]);
+            let mut p = StreamParser::default();
+            let mut n = 0;
+            for chunk in bytes.chunks(13) {
+                n += p.push(chunk).iter().filter(|r| matches!(r, Ok(f) if f.system_id == 9)).count();
+            }
+            proptest::prop_assert!(n >= 1);
         }
 
         /// One byte of a valid frame changed: the frame is refused (its CRC-16 catches every

@@ -1,7 +1,7 @@
 //! `touchdown bench mavlink`: positions per second the `mavlink` source takes from a loopback
-//! UDP socket without loss, and the CPU it uses. A sender thread paces LOCAL_POSITION_NED
-//! datagrams (one frame each, many aircraft round robin) at each target rate while the source
-//! runs on the in-memory bus; lost = sent − published − counted drops (what the kernel's socket
+//! UDP socket without loss, and the CPU it uses. Once a probe aircraft's fix has come through
+//! (the source is listening), the sender paces LOCAL_POSITION_NED datagrams (one frame each,
+//! many aircraft round robin) at each target rate while the source runs on the in-memory bus; lost = sent − published − counted drops (what the kernel's socket
 //! buffer dropped, as nothing else may). The source's CPU is the process's minus the sender
 //! thread's, so it includes the in-memory bus that takes its output.
 
@@ -12,9 +12,11 @@ use mavlink::dialects::common::MavMessage;
 use mavlink::{MavHeader, MavlinkVersion};
 use serde::Serialize;
 
+use crate::bus::Bus;
 use crate::bus::Topic;
-use crate::component::harness::{cx, drive};
-use crate::component::{BuildError, UpstreamDt};
+use crate::bus::memory::Hub;
+use crate::component::harness::cx;
+use crate::component::{BuildError, Component, Io, UpstreamDt};
 use crate::formats::mavlink_wire::encode;
 use crate::offline::mavsim::{PositionMessage, position_message};
 use crate::sources::mavlink::MavlinkConfig;
@@ -82,35 +84,83 @@ pub fn run_once(
             )
         })
         .collect();
+    // The source on the in-memory bus, its output collected here.
+    let hub = Hub::new();
+    let bus = hub.bus("bench");
+    let (out_tx, out_rx) = flume::unbounded();
+    let _collector = bus.subscribe(&Topic::Position, "collector", 0, out_tx)?;
+    let publisher = bus.publisher(&Topic::Position)?;
+    let (_no_input, queue) = flume::bounded(1);
+    let (stop_tx, stop_rx) = flume::bounded::<()>(1);
+    let mut io = Io::new(
+        "mavlink",
+        "bench",
+        queue,
+        stop_rx,
+        Vec::new(),
+        Some(publisher),
+    );
+    let probe = encode(
+        MavlinkVersion::V2,
+        MavHeader {
+            system_id: 250,
+            component_id: 1,
+            sequence: 0,
+        },
+        &position_message(PositionMessage::LocalNed, 0.5, [0.0; 3]),
+    );
     let cpu0 = cpu_time::ProcessTime::now();
-    let (driven, sender_cpu, send_secs) = std::thread::scope(|s| {
-        let sender = s.spawn(|| -> std::io::Result<(Duration, f64)> {
-            let sock = UdpSocket::bind("127.0.0.1:0")?;
-            let to = ("127.0.0.1", port);
-            // The source binds once it runs: wait until a probe datagram is not refused.
-            std::thread::sleep(Duration::from_millis(300));
-            let t0 = cpu_time::ThreadTime::now();
-            let start = Instant::now();
-            for (i, f) in frames.iter().enumerate() {
-                if i % 64 == 0 {
-                    let due = start + Duration::from_secs_f64(i as f64 / target_hz);
-                    if let Some(w) = due.checked_duration_since(Instant::now()) {
-                        std::thread::sleep(w);
-                    }
-                }
-                sock.send_to(f, to)?;
-            }
-            Ok((t0.elapsed(), start.elapsed().as_secs_f64()))
+    let (counters, sender_cpu, send_secs) = std::thread::scope(|s| {
+        let runner = s.spawn(move || {
+            let r = Box::new(source).run(&mut io);
+            let _ = io.finish();
+            (r, io.counters())
         });
-        let driven = drive(Box::new(source), "bench", &[], Some(&Topic::Position), 1024);
-        let (cpu, secs) = sender
+        let sock = UdpSocket::bind("127.0.0.1:0")?;
+        let to = ("127.0.0.1", port);
+        // The source binds once it runs: a probe aircraft (system 250) until one is published.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            sock.send_to(&probe, to)?;
+            if out_rx.recv_timeout(Duration::from_millis(20)).is_ok() {
+                break;
+            }
+            if Instant::now() > deadline {
+                drop(stop_tx);
+                return Err(BenchError::Io(std::io::Error::other(
+                    "the mavlink source never received the probe",
+                )));
+            }
+        }
+        let t0 = cpu_time::ThreadTime::now();
+        let start = Instant::now();
+        for (i, f) in frames.iter().enumerate() {
+            if i % 64 == 0 {
+                let due = start + Duration::from_secs_f64(i as f64 / target_hz);
+                if let Some(w) = due.checked_duration_since(Instant::now()) {
+                    std::thread::sleep(w);
+                }
+            }
+            sock.send_to(f, to)?;
+        }
+        let (sender_cpu, send_secs) = (t0.elapsed(), start.elapsed().as_secs_f64());
+        let (result, counters) = runner
             .join()
-            .map_err(|_| std::io::Error::other("the sender thread panicked"))??;
-        Ok::<_, BenchError>((driven?, cpu, secs))
+            .map_err(|_| std::io::Error::other("the source panicked"))?;
+        result.map_err(|e| std::io::Error::other(e.to_string()))?;
+        drop(stop_tx);
+        Ok::<_, BenchError>((counters, sender_cpu, send_secs))
     })?;
     let process = cpu0.elapsed();
-    let published = driven.counters.sent;
-    let dropped: u64 = driven.counters.dropped.values().sum();
+    // The probe's fixes all have one time: the first is published, the rest are counted as
+    // `duplicate_time` (the run's own fixes have distinct times), and neither is the run's.
+    let published = counters.sent.saturating_sub(1);
+    let dropped: u64 = counters
+        .dropped
+        .iter()
+        .filter(|(r, _)| r.as_str() != "duplicate_time")
+        .map(|(_, n)| n)
+        .sum();
     let source_cpu = process.saturating_sub(sender_cpu).as_secs_f64();
     Ok(MavlinkBenchRow {
         target_hz,

@@ -175,8 +175,8 @@ type Prepared<'p> = (
     flume::Sender<()>,
 );
 
-/// Publishes every component's counters every `every` until `stop` closes, then once more
-/// marked ended. A snapshot the bus cannot send is logged and skipped: stats never stop a run.
+/// Publishes every component's counters every `every` until `stop` closes (every component
+/// has ended), then once more. A snapshot the bus cannot send is logged and skipped: stats never stop a run.
 fn publish_stats(
     bus: &dyn Bus,
     site: &str,
@@ -184,16 +184,16 @@ fn publish_stats(
     every: Duration,
     stop: flume::Receiver<()>,
 ) {
-    let started = Instant::now();
-    let mut next = started + every;
+    let mut next = Instant::now() + every;
     loop {
-        let ended = !matches!(
+        let last = !matches!(
             stop.recv_deadline(next),
             Err(flume::RecvTimeoutError::Timeout)
         );
         for (id, type_name, probe) in probes {
             let c = probe.counters();
             let (queue, capacity) = probe.queue();
+            let (running_s, ended) = probe.running();
             let stats = Stats {
                 site: site.to_string(),
                 component: id.clone(),
@@ -204,7 +204,7 @@ fn publish_stats(
                 dropped_by_vehicle: c.dropped_by_vehicle,
                 queue: queue as u64,
                 queue_capacity: capacity as u64,
-                running_s: started.elapsed().as_secs_f64(),
+                running_s,
                 ended,
                 at_ns: now_ns(),
             };
@@ -212,7 +212,7 @@ fn publish_stats(
                 tracing::debug!(component = %id, "stats not published: {e}");
             }
         }
-        if ended {
+        if last {
             return;
         }
         next += every;

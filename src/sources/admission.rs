@@ -31,6 +31,10 @@ pub struct AdmissionConfig {
     /// Consecutive jumps after which the vehicle restarts where the fixes are.
     #[serde(default = "default_jump_reset")]
     pub jump_reset: u32,
+    /// Most vehicles one source tracks; fixes of more are dropped (`vehicle_limit`), so ids
+    /// from the network cannot grow its state without bound.
+    #[serde(default = "default_max_vehicles")]
+    pub max_vehicles: usize,
 }
 
 fn default_max_rate() -> f64 {
@@ -46,6 +50,9 @@ fn default_reboot_backstep() -> f64 {
 fn default_jump_reset() -> u32 {
     5
 }
+fn default_max_vehicles() -> usize {
+    1024
+}
 
 impl Default for AdmissionConfig {
     fn default() -> Self {
@@ -54,6 +61,7 @@ impl Default for AdmissionConfig {
             max_speed: default_max_speed(),
             reboot_backstep: default_reboot_backstep(),
             jump_reset: default_jump_reset(),
+            max_vehicles: default_max_vehicles(),
         }
     }
 }
@@ -72,6 +80,9 @@ impl AdmissionConfig {
         }
         if self.jump_reset == 0 {
             out.push("jump_reset must be >= 1".into());
+        }
+        if self.max_vehicles == 0 {
+            out.push("max_vehicles must be >= 1".into());
         }
         out
     }
@@ -134,6 +145,11 @@ impl Admission {
         }
     }
 
+    /// Whether `vehicle` is tracked, or can be.
+    pub fn has_room_for(&self, vehicle: &str) -> bool {
+        self.vehicles.contains_key(vehicle) || self.vehicles.len() < self.cfg.max_vehicles
+    }
+
     /// Judges one fix of `vehicle` at vehicle time `t_ns`, received at `now`.
     pub fn admit(
         &mut self,
@@ -142,6 +158,15 @@ impl Admission {
         point: Point,
         now: Instant,
     ) -> Result<Admitted, Refused> {
+        if !self.has_room_for(vehicle) {
+            return Err(refused(
+                "vehicle_limit",
+                format!(
+                    "vehicle {vehicle} over max_vehicles = {}",
+                    self.cfg.max_vehicles
+                ),
+            ));
+        }
         let cfg = &self.cfg;
         let v = self.vehicles.entry(vehicle.to_string()).or_default();
         if cfg.max_rate > 0.0 {
@@ -174,7 +199,8 @@ impl Admission {
             ));
         }
         if let Some((t0, p0)) = v.last {
-            let back_ns = t0 - t_ns;
+            // i128: vehicle times come from the network and may be anywhere in i64.
+            let back_ns = i128::from(t0) - i128::from(t_ns);
             if back_ns as f64 > cfg.reboot_backstep * 1e9 {
                 self.reboots += 1;
                 v.track += 1;

@@ -56,7 +56,7 @@ pub enum Unmapped {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MavlinkConfig {
-    /// `udpin:ADDR:PORT` (listen), `udpout:HOST:PORT` or `tcpout:HOST:PORT` (connect out).
+    /// `udpin:IP:PORT` (listen), `udpout:IP:PORT` or `tcpout:IP:PORT` (connect out).
     #[serde(default = "default_url")]
     pub url: String,
     /// Play this `.tlog` instead of listening (relative to the pipeline file).
@@ -119,7 +119,7 @@ impl Link {
     pub fn parse(url: &str) -> Result<Self, String> {
         let (scheme, addr) = url
             .split_once(':')
-            .ok_or_else(|| format!("url {url:?}: expected udpin:|udpout:|tcpout:HOST:PORT"))?;
+            .ok_or_else(|| format!("url {url:?}: expected udpin:|udpout:|tcpout:IP:PORT"))?;
         let addr: SocketAddr = addr
             .parse()
             .map_err(|e| format!("url {url:?}: address {addr:?}: {e}"))?;
@@ -147,6 +147,9 @@ impl MavlinkConfig {
         }
         if !(self.idle_timeout >= 0.0 && self.idle_timeout.is_finite()) {
             out.push(format!("idle_timeout = {} must be >= 0", self.idle_timeout));
+        }
+        if !(self.prefer_for >= 0.0 && self.prefer_for.is_finite()) {
+            out.push(format!("prefer_for = {} must be >= 0", self.prefer_for));
         }
         if self.prefer.is_empty() {
             out.push("prefer must name at least one position message".into());
@@ -244,6 +247,14 @@ struct Choice {
     seen: Instant,
 }
 
+/// A `time_usec` as ns, refused (`bad_time`) if it does not fit.
+fn usec_to_ns(us: u64) -> Result<i64, &'static str> {
+    i64::try_from(us)
+        .ok()
+        .and_then(|u| u.checked_mul(1000))
+        .ok_or("bad_time")
+}
+
 /// The source's working state, apart from its link.
 struct State<'a> {
     cfg: &'a MavlinkConfig,
@@ -314,13 +325,19 @@ impl State<'_> {
                 };
                 Fix {
                     kind: "ODOMETRY",
-                    t_ns: (d.time_usec as i64).saturating_mul(1000),
+                    t_ns: match usec_to_ns(d.time_usec) {
+                        Ok(t) => t,
+                        Err(e) => return Some(Err(e)),
+                    },
                     point,
                 }
             }
             MavMessage::ATT_POS_MOCAP(d) => Fix {
                 kind: "ATT_POS_MOCAP",
-                t_ns: (d.time_usec as i64).saturating_mul(1000),
+                t_ns: match usec_to_ns(d.time_usec) {
+                    Ok(t) => t,
+                    Err(e) => return Some(Err(e)),
+                },
                 point: ned(d.x, d.y, d.z),
             },
             _ => return None,
@@ -409,6 +426,11 @@ impl State<'_> {
             }
             Some(Ok(fix)) => fix,
         };
+        if !self.admission.has_room_for(&vehicle) {
+            // Not counted per vehicle: ids from the network must not grow any table.
+            io.drop_msg("vehicle_limit", format!("{vehicle}: over max_vehicles"));
+            return Ok(());
+        }
         let Some(switched) = self.chosen(&vehicle, fix.kind, now) else {
             io.drop_vehicle(
                 &vehicle,
@@ -587,7 +609,14 @@ fn tcp_loop(
 ) -> Result<(), ComponentError> {
     let mut buf = vec![0u8; 65536];
     let mut last_frame: Option<Instant> = None;
+    let idle_over =
+        |last: Option<Instant>| matches!((idle, last), (Some(i), Some(t)) if t.elapsed() >= i);
     while !io.stop_requested() {
+        // Also when the peer has gone: idle counts from the last frame, connected or not.
+        if idle_over(last_frame) {
+            info!("no MAVLink for {idle:?}: ending");
+            break;
+        }
         let mut stream = match TcpStream::connect_timeout(&addr, Duration::from_secs(1)) {
             Ok(s) => s,
             Err(e) => {
@@ -643,28 +672,44 @@ fn tcp_loop(
     Ok(())
 }
 
+/// The longest pause a tlog replay makes between two records, µs.
+const MAX_TLOG_GAP_US: u64 = 5_000_000;
+
 fn play_tlog(st: &mut State, io: &mut Io, bytes: &[u8], speed: f64) -> Result<(), ComponentError> {
     let records = read_tlog(bytes);
-    let first = records
-        .iter()
-        .map(|r| r.time_us)
-        .find(|t| *t > 0)
-        .unwrap_or(0);
     let start = Instant::now();
+    // Paced by good records only, each no earlier than the one before and at most
+    // MAX_TLOG_GAP after it: a corrupt stamp must not stall the replay (or rewind it), and a
+    // long silence in a recording is played as that much.
+    let mut clock: Option<(u64, f64)> = None;
     for r in records {
+        let f = match r.frame {
+            Ok(f) => f,
+            Err(e) => {
+                st.refusal(io, e, "tlog");
+                continue;
+            }
+        };
+        let rel = match clock {
+            None => 0.0,
+            Some((prev_us, prev_rel)) => {
+                let step = r.time_us.saturating_sub(prev_us).min(MAX_TLOG_GAP_US);
+                prev_rel + step as f64 / 1e6
+            }
+        };
+        clock = Some((r.time_us.max(clock.map_or(0, |c| c.0)), rel));
         if speed > 0.0 {
-            let rel = r.time_us.saturating_sub(first) as f64 / 1e6 / speed;
-            if !io.sleep_until(start + Duration::from_secs_f64(rel)) {
+            if !io.sleep_until(start + Duration::from_secs_f64(rel / speed)) {
                 break;
             }
         } else if io.stop_requested() {
             break;
         }
-        let recv_ns = i64::try_from(r.time_us).unwrap_or(i64::MAX / 1000) * 1000;
-        match r.frame {
-            Ok(f) => st.frame(io, f, recv_ns, Instant::now())?,
-            Err(e) => st.refusal(io, e, "tlog"),
-        }
+        let recv_ns = i64::try_from(r.time_us)
+            .ok()
+            .and_then(|us| us.checked_mul(1000))
+            .unwrap_or(i64::MAX);
+        st.frame(io, f, recv_ns, Instant::now())?;
     }
     Ok(())
 }
@@ -851,6 +896,133 @@ mod tests {
         );
         assert_eq!(d.messages::<Position>().len(), 2);
         assert_eq!(d.counters.dropped.get("superseded"), Some(&1));
+    }
+
+    fn drive_live(url: &str) -> crate::component::harness::Driven {
+        let cfg: MavlinkConfig = toml::from_str(&format!(
+            "url = {url:?}\nprefer = [\"LOCAL_POSITION_NED\"]\nidle_timeout = 1\nmax_speed = 0"
+        ))
+        .unwrap();
+        let c = cx(
+            Path::new("."),
+            "mav",
+            &[],
+            Some(&Topic::Position),
+            UpstreamDt::None,
+        );
+        let src = cfg.build(&c).expect("build");
+        let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 4).unwrap();
+        d.assert_ran();
+        d
+    }
+
+    /// `tcpout`: the source connects to a TCP server (an autopilot's or a router's) and parses
+    /// frames from the byte stream, however it is cut into reads.
+    #[test]
+    fn tcpout_parses_frames_from_a_byte_stream() {
+        let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = server.local_addr().unwrap();
+        let feeder = std::thread::spawn(move || {
+            use std::io::Write;
+            let (mut conn, _) = server.accept().unwrap();
+            let mut bytes = Vec::new();
+            for i in 0..20u32 {
+                bytes.extend(frame(
+                    MavlinkVersion::V2,
+                    3,
+                    &lpn(1000 + i * 10, i as f32, 0.0, -1.0),
+                ));
+            }
+            // Cut mid-frame, with a pause, so frames span reads.
+            for chunk in bytes.chunks(17) {
+                conn.write_all(chunk).unwrap();
+                conn.flush().unwrap();
+            }
+            // Keep the connection open until the source has gone idle and ended.
+            let mut sink = [0u8; 1];
+            let _ = std::io::Read::read(&mut conn, &mut sink);
+        });
+        let d = drive_live(&format!("tcpout:{addr}"));
+        let xs: Vec<f64> = d.messages::<Position>().iter().map(|p| p.y).collect();
+        assert_eq!(xs, (0..20).map(f64::from).collect::<Vec<_>>());
+        drop(d);
+        feeder.join().unwrap();
+    }
+
+    /// `udpout`: the source sends heartbeats to the far end, which answers to the address they
+    /// came from.
+    #[test]
+    fn udpout_heartbeats_and_reads_the_answers() {
+        let far = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let addr = far.local_addr().unwrap();
+        far.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        let responder = std::thread::spawn(move || {
+            let mut buf = [0u8; 512];
+            let (n, source) = far.recv_from(&mut buf).unwrap();
+            // Answer first, so a wrong heartbeat fails the test instead of hanging the source.
+            for i in 0..5u32 {
+                far.send_to(
+                    &frame(MavlinkVersion::V1, 4, &lpn(100 + i, 0.0, i as f32, 0.0)),
+                    source,
+                )
+                .unwrap();
+            }
+            parse_datagram(&buf[..n])
+        });
+        let d = drive_live(&format!("udpout:{addr}"));
+        let beat = responder.join().unwrap();
+        assert!(
+            matches!(&beat[..], [Ok(f)] if matches!(f.msg, MavMessage::HEARTBEAT(_))),
+            "{beat:?}"
+        );
+        assert_eq!(d.messages::<Position>().len(), 5);
+    }
+
+    /// Untrusted times: a `time_usec` beyond i64 ns is `bad_time`, and a record stamped in the
+    /// far future neither stalls a paced replay nor breaks the next one.
+    #[test]
+    fn absurd_times_are_counted_not_obeyed() {
+        use mavlink::dialects::common::ATT_POS_MOCAP_DATA;
+        let mocap = |t: u64| {
+            MavMessage::ATT_POS_MOCAP(ATT_POS_MOCAP_DATA {
+                time_usec: t,
+                q: [1.0, 0.0, 0.0, 0.0],
+                x: 0.0,
+                y: 0.0,
+                z: -1.0,
+            })
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.tlog");
+        let mut file = Vec::new();
+        let v2 = MavlinkVersion::V2;
+        write_tlog_record(&mut file, 1_000_000, &frame(v2, 1, &mocap(1_000)));
+        write_tlog_record(&mut file, u64::MAX, &frame(v2, 1, &mocap(u64::MAX)));
+        write_tlog_record(&mut file, 1_010_000, &frame(v2, 1, &mocap(2_000)));
+        std::fs::write(&path, file).unwrap();
+        let cfg: MavlinkConfig = toml::from_str(&format!(
+            "tlog = {:?}\nspeed = 10\nprefer = [\"ATT_POS_MOCAP\"]",
+            path.display().to_string()
+        ))
+        .unwrap();
+        let c = cx(
+            Path::new("."),
+            "mav",
+            &[],
+            Some(&Topic::Position),
+            UpstreamDt::None,
+        );
+        let d = drive(
+            Box::new(cfg.build(&c).unwrap()),
+            "t",
+            &[],
+            Some(&Topic::Position),
+            4,
+        )
+        .unwrap();
+        d.assert_ran();
+        assert_eq!(d.messages::<Position>().len(), 2);
+        assert_eq!(d.counters.dropped.get("bad_time"), Some(&1));
     }
 
     #[test]

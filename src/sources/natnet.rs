@@ -204,7 +204,16 @@ impl NatnetSource {
         };
         let now = Instant::now();
         let recv_ns = now_ns();
-        let t_ns = (frame.timing.timestamp * 1e9).round() as i64;
+        let ts = frame.timing.timestamp;
+        // Seconds since Motive started: anything outside ±292 years is not a time.
+        if !(ts.is_finite() && ts.abs() < 9.2e9) {
+            io.drop_msg(
+                "bad_time",
+                format!("frame {} timestamp {ts}", frame.frame_number),
+            );
+            return Ok(());
+        }
+        let t_ns = (ts * 1e9).round() as i64;
         for body in &frame.rigid_bodies {
             let Some(vehicle) = self.vehicle_of(body.id) else {
                 io.drop_msg(
@@ -240,6 +249,8 @@ impl NatnetSource {
                     };
                     io.publish(&vehicle, &p)?;
                 }
+                // Not counted per vehicle: ids from the network must not grow any table.
+                Err(r) if r.reason == "vehicle_limit" => io.drop_msg(r.reason, r.detail),
                 Err(r) => io.drop_vehicle(&vehicle, r.reason, r.detail),
             }
         }

@@ -441,6 +441,11 @@ fn the_live_demo_runs_end_to_end_and_watch_sees_it() {
             "{v}"
         );
         assert_eq!(v["source"], "mavlink");
+        // The flights' stamps, cut to MAVLink's milliseconds, repeat: counted, and shown per vehicle.
+        assert!(
+            v["dropped"]["duplicate_time"].as_u64().unwrap_or(0) > 0,
+            "{v}"
+        );
         for m in ["cv", "gmr", "gan"] {
             assert!(
                 v["predictions"][m]["count"].as_u64().unwrap_or(0) > 0,
