@@ -517,6 +517,15 @@ impl Component for MavlinkSource {
     }
 }
 
+/// Whether nothing has come for `idle` since the last frame (never before the first).
+fn idle_over(idle: Option<Duration>, last_frame: Option<Instant>) -> bool {
+    let over = matches!((idle, last_frame), (Some(i), Some(t)) if t.elapsed() >= i);
+    if over {
+        info!("no MAVLink for {idle:?}: ending");
+    }
+    over
+}
+
 fn net_err(e: impl std::fmt::Display) -> ComponentError {
     ComponentError::File {
         path: PathBuf::from("mavlink"),
@@ -591,10 +600,7 @@ fn udp_loop(
                 ) => {}
             Err(e) => warn!("UDP receive: {e}"),
         }
-        if let (Some(idle), Some(t)) = (idle, last_frame)
-            && t.elapsed() >= idle
-        {
-            info!("no MAVLink for {idle:?}: ending");
+        if idle_over(idle, last_frame) {
             break;
         }
     }
@@ -609,12 +615,9 @@ fn tcp_loop(
 ) -> Result<(), ComponentError> {
     let mut buf = vec![0u8; 65536];
     let mut last_frame: Option<Instant> = None;
-    let idle_over =
-        |last: Option<Instant>| matches!((idle, last), (Some(i), Some(t)) if t.elapsed() >= i);
     while !io.stop_requested() {
         // Also when the peer has gone: idle counts from the last frame, connected or not.
-        if idle_over(last_frame) {
-            info!("no MAVLink for {idle:?}: ending");
+        if idle_over(idle, last_frame) {
             break;
         }
         let mut stream = match TcpStream::connect_timeout(&addr, Duration::from_secs(1)) {
@@ -661,10 +664,7 @@ fn tcp_loop(
                     break;
                 }
             }
-            if let (Some(idle), Some(t)) = (idle, last_frame)
-                && t.elapsed() >= idle
-            {
-                info!("no MAVLink for {idle:?}: ending");
+            if idle_over(idle, last_frame) {
                 return Ok(());
             }
         }
@@ -766,6 +766,21 @@ mod tests {
         )
     }
 
+    /// Builds and runs one source config over the in-memory bus, to its end.
+    fn drive_cfg(cfg: &MavlinkConfig) -> crate::component::harness::Driven {
+        let c = cx(
+            Path::new("."),
+            "mav",
+            &[],
+            Some(&Topic::Position),
+            UpstreamDt::None,
+        );
+        let src = cfg.build(&c).expect("build");
+        let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 4).unwrap();
+        d.assert_ran();
+        d
+    }
+
     fn run_tlog(cfg_extra: &str, records: Vec<Vec<u8>>) -> crate::component::harness::Driven {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.tlog");
@@ -783,17 +798,7 @@ mod tests {
         ))
         .unwrap();
         assert!(cfg.problems().is_empty(), "{:?}", cfg.problems());
-        let c = cx(
-            Path::new("."),
-            "mav",
-            &[],
-            Some(&Topic::Position),
-            UpstreamDt::None,
-        );
-        let src = cfg.build(&c).expect("build");
-        let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 4).unwrap();
-        d.assert_ran();
-        d
+        drive_cfg(&cfg)
     }
 
     /// Two aircraft, MAVLink 1 and 2, local and global positions: each in the site frame, named
@@ -903,17 +908,7 @@ mod tests {
             "url = {url:?}\nprefer = [\"LOCAL_POSITION_NED\"]\nidle_timeout = 1\nmax_speed = 0"
         ))
         .unwrap();
-        let c = cx(
-            Path::new("."),
-            "mav",
-            &[],
-            Some(&Topic::Position),
-            UpstreamDt::None,
-        );
-        let src = cfg.build(&c).expect("build");
-        let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 4).unwrap();
-        d.assert_ran();
-        d
+        drive_cfg(&cfg)
     }
 
     /// `tcpout`: the source connects to a TCP server (an autopilot's or a router's) and parses
@@ -1005,22 +1000,7 @@ mod tests {
             path.display().to_string()
         ))
         .unwrap();
-        let c = cx(
-            Path::new("."),
-            "mav",
-            &[],
-            Some(&Topic::Position),
-            UpstreamDt::None,
-        );
-        let d = drive(
-            Box::new(cfg.build(&c).unwrap()),
-            "t",
-            &[],
-            Some(&Topic::Position),
-            4,
-        )
-        .unwrap();
-        d.assert_ran();
+        let d = drive_cfg(&cfg);
         assert_eq!(d.messages::<Position>().len(), 2);
         assert_eq!(d.counters.dropped.get("bad_time"), Some(&1));
     }
