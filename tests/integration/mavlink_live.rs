@@ -486,3 +486,82 @@ fn the_live_demo_runs_end_to_end_and_watch_sees_it() {
         assert!(e.evaluated > 100, "{m}: {} evaluated", e.evaluated);
     }
 }
+
+/// The README's live variant of the demo, its four commands exactly as written there: the
+/// pipeline, `mavsim` of all six flights at real-time pace, `watch` refreshing in place (read
+/// while it runs, then stopped), and the report once the run has ended by itself.
+#[test]
+fn the_readme_live_demo_commands_run_as_written() {
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let commands = [
+        "touchdown run pipelines/mavlink.toml",
+        "touchdown mavsim data/demo/flights.parquet --to 127.0.0.1:14550",
+        "touchdown watch pipelines/mavlink.toml",
+        "touchdown report out/live",
+    ];
+    for c in commands {
+        assert!(
+            readme.lines().any(|l| l.starts_with(c)),
+            "README no longer shows {c:?}"
+        );
+    }
+    let args =
+        |c: &str| -> Vec<String> { c.split_whitespace().skip(1).map(String::from).collect() };
+    let _ = std::fs::remove_dir_all(root().join("out/live"));
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("run.log");
+    let mut run = Guard::spawn(
+        Command::new(bin())
+            .args(args(commands[0]))
+            .env("TOUCHDOWN_LOG", "info")
+            .current_dir(root())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap()),
+    );
+    wait_until(
+        "the mavlink source to listen",
+        Duration::from_secs(60),
+        || std::fs::read_to_string(&log).is_ok_and(|s| s.contains("listening for MAVLink")),
+    );
+    let mut sim = Guard::spawn(
+        Command::new(bin())
+            .args(args(commands[1]))
+            .current_dir(root())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let screen = dir.path().join("watch.txt");
+    let watch = Guard::spawn(
+        Command::new(bin())
+            .args(args(commands[2]))
+            .current_dir(root())
+            .stdout(std::fs::File::create(&screen).unwrap()),
+    );
+    wait_until(
+        "watch to show the aircraft and the components",
+        Duration::from_secs(60),
+        || {
+            std::fs::read_to_string(&screen).is_ok_and(|s| {
+                (1..=6).all(|i| s.contains(&format!("sys{i} ")))
+                    && s.contains("window")
+                    && s.contains("gan=")
+            })
+        },
+    );
+    drop(watch);
+    assert!(sim.wait(Duration::from_secs(300)).success());
+    let st = run.wait(Duration::from_secs(120));
+    assert!(st.success(), "pipeline failed: {st}");
+    let report = Command::new(bin())
+        .args(args(commands[3]))
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(
+        report.status.success(),
+        "{}",
+        String::from_utf8_lossy(&report.stderr)
+    );
+    let text = String::from_utf8(report.stdout).unwrap();
+    assert!(text.contains("| point | cv | gan | gmr |"), "{text}");
+}
