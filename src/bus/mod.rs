@@ -26,6 +26,7 @@
 
 pub mod conformance;
 pub mod memory;
+pub mod shm_payload;
 pub mod topic;
 pub mod zenoh;
 
