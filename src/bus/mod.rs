@@ -25,6 +25,7 @@
 //! producers vanish simply waits, and `SIGTERM` ends it cleanly.
 
 pub mod conformance;
+pub mod iceoryx2;
 pub mod memory;
 pub mod shm_payload;
 pub mod topic;

@@ -1,4 +1,4 @@
-//! Fixed-layout payloads for the iceoryx2 backend (issue 12, work in progress): the same fields
+//! Fixed-layout payloads for the iceoryx2 backend ([`super::iceoryx2`]): the same fields
 //! and meaning as the JSON schemas of `schemas/wire/`, as `#[repr(C)]` structs that iceoryx2
 //! can place in shared memory, and the tested conversions to and from the message types.
 //!
@@ -11,7 +11,7 @@
 use iceoryx2::prelude::*;
 use thiserror::Error;
 
-use crate::core::msg::{HORIZON, Point, Position, Prediction, Score, Window};
+use crate::core::msg::{AnyMessage, HORIZON, Outgoing, Point, Position, Prediction, Score, Window};
 
 /// Most samples a prediction carries over shared memory.
 pub const MAX_SAMPLES: usize = 64;
@@ -26,6 +26,80 @@ pub enum LayoutError {
     TooManySamples { n: usize },
     #[error("{field} is not UTF-8")]
     NotUtf8 { field: &'static str },
+    #[error("a {got} message on a {want} service")]
+    WrongType {
+        want: &'static str,
+        got: &'static str,
+    },
+}
+
+/// A message type as it travels in shared memory.
+pub trait Shm: ZeroCopySend + Copy + std::fmt::Debug + Send + Sync + 'static {
+    /// Schema id of the JSON form (the same fields).
+    const SCHEMA: &'static str;
+    fn from_outgoing(m: &Outgoing<'_>) -> Result<Self, LayoutError>;
+    fn to_any(&self) -> Result<AnyMessage, LayoutError>;
+    /// A payload that carries nothing (frames that are no data: probes, ends of stream).
+    fn blank() -> Self;
+}
+
+fn wrong(want: &'static str, m: &Outgoing<'_>) -> LayoutError {
+    LayoutError::WrongType {
+        want,
+        got: m.to_owned().schema(),
+    }
+}
+
+macro_rules! shm {
+    ($shm:ident, $variant:ident, $schema:literal) => {
+        impl Shm for $shm {
+            const SCHEMA: &'static str = $schema;
+            fn from_outgoing(m: &Outgoing<'_>) -> Result<Self, LayoutError> {
+                match m {
+                    Outgoing::$variant(v) => Self::from_msg(v),
+                    other => Err(wrong($schema, other)),
+                }
+            }
+            fn to_any(&self) -> Result<AnyMessage, LayoutError> {
+                self.to_msg().map(AnyMessage::$variant)
+            }
+            fn blank() -> Self {
+                Self::BLANK
+            }
+        }
+    };
+}
+shm!(PositionShm, Position, "touchdown.position.v2");
+shm!(WindowShm, Window, "touchdown.window.v2");
+shm!(PredictionShm, Prediction, "touchdown.prediction.v1");
+shm!(ScoreShm, Score, "touchdown.score.v1");
+
+/// Frame kinds of [`Frame::kind`].
+pub mod kind {
+    pub const DATA: u8 = 0;
+    pub const END: u8 = 1;
+    pub const PROBE: u8 = 2;
+}
+
+/// The user header of every data sample: what the frame is, which vehicle it is about (data),
+/// and which producer sent it (probes and ends of stream).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("touchdown.frame.v1")]
+#[repr(C)]
+pub struct Frame {
+    pub kind: u8,
+    pub vehicle: Text,
+    pub from: Text,
+}
+
+impl Default for Frame {
+    fn default() -> Self {
+        Self {
+            kind: kind::DATA,
+            vehicle: Text::EMPTY,
+            from: Text::EMPTY,
+        }
+    }
 }
 
 /// A string of at most [`TEXT`] bytes.
@@ -37,6 +111,11 @@ pub struct Text {
 }
 
 impl Text {
+    pub const EMPTY: Text = Text {
+        len: 0,
+        bytes: [0; TEXT],
+    };
+
     pub fn new(field: &'static str, s: &str) -> Result<Self, LayoutError> {
         let b = s.as_bytes();
         if b.len() > TEXT {
@@ -78,6 +157,19 @@ pub struct PositionShm {
 }
 
 impl PositionShm {
+    const BLANK: Self = Self {
+        site: Text::EMPTY,
+        vehicle: Text::EMPTY,
+        source: Text::EMPTY,
+        frame: Text::EMPTY,
+        t_ns: 0,
+        recv_ns: 0,
+        seq: 0,
+        track: 0,
+        end_of_track: false,
+        point: [0.0; 3],
+    };
+
     pub fn from_msg(p: &Position) -> Result<Self, LayoutError> {
         Ok(Self {
             site: Text::new("site", &p.site)?,
@@ -128,6 +220,19 @@ pub struct WindowShm {
 }
 
 impl WindowShm {
+    const BLANK: Self = Self {
+        site: Text::EMPTY,
+        vehicle: Text::EMPTY,
+        frame: Text::EMPTY,
+        dt: 0.0,
+        max_gap: 0.0,
+        points: [[0.0; 3]; HORIZON],
+        t_last_ns: 0,
+        seq: 0,
+        track: 0,
+        created_ns: 0,
+    };
+
     pub fn from_msg(w: &Window) -> Result<Self, LayoutError> {
         Ok(Self {
             site: Text::new("site", &w.site)?,
@@ -182,6 +287,24 @@ pub struct PredictionShm {
 }
 
 impl PredictionShm {
+    const BLANK: Self = Self {
+        site: Text::EMPTY,
+        vehicle: Text::EMPTY,
+        frame: Text::EMPTY,
+        model: Text::EMPTY,
+        model_version: Text::EMPTY,
+        window_seq: 0,
+        t_last_ns: 0,
+        dt: 0.0,
+        points: [[0.0; 3]; HORIZON],
+        n_samples: u32::MAX,
+        samples: [[[0.0; 3]; HORIZON]; MAX_SAMPLES],
+        has_cov: false,
+        cov: [[0.0; 9]; HORIZON],
+        window_created_ns: 0,
+        predicted_ns: 0,
+    };
+
     pub fn from_msg(p: &Prediction) -> Result<Self, LayoutError> {
         let mut samples = [[[0.0; 3]; HORIZON]; MAX_SAMPLES];
         let n_samples = match &p.samples {
@@ -260,6 +383,18 @@ pub struct ScoreShm {
 }
 
 impl ScoreShm {
+    const BLANK: Self = Self {
+        site: Text::EMPTY,
+        vehicle: Text::EMPTY,
+        model: Text::EMPTY,
+        scorer: Text::EMPTY,
+        window_seq: 0,
+        t_last_ns: 0,
+        score: 0.0,
+        window_created_ns: 0,
+        scored_ns: 0,
+    };
+
     pub fn from_msg(s: &Score) -> Result<Self, LayoutError> {
         Ok(Self {
             site: Text::new("site", &s.site)?,

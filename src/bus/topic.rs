@@ -101,6 +101,21 @@ pub fn done_all(site: &str, producer: &str) -> String {
     format!("{PREFIX}/{site}/done/{producer}/*")
 }
 
+/// Where every answer to `producer`'s probes goes, as one channel (shared-memory backend).
+pub fn ready_root(site: &str, producer: &str) -> String {
+    format!("{PREFIX}/{site}/ready/{producer}")
+}
+
+/// Where every receipt of `producer`'s end of stream goes, as one channel (shared memory).
+pub fn done_root(site: &str, producer: &str) -> String {
+    format!("{PREFIX}/{site}/done/{producer}")
+}
+
+/// Where a site's stats snapshots go, as one channel (shared memory).
+pub fn stats_root(site: &str) -> String {
+    format!("{PREFIX}/{site}/stats")
+}
+
 /// Key expression matching every answer to `producer`'s probes.
 pub fn ready_all(site: &str, producer: &str) -> String {
     format!("{PREFIX}/{site}/ready/{producer}/*")

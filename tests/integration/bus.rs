@@ -3,6 +3,7 @@
 //! controls: a backend that loses messages and one that reorders them must fail it.
 
 use touchdown::bus::conformance::{self, Backend, Lossy, Reordering};
+use touchdown::bus::iceoryx2::{Iceoryx2Bus, ShmConfig};
 use touchdown::bus::memory::Hub;
 use touchdown::bus::zenoh::ZenohBus;
 use touchdown::bus::{Bus, BusConfig};
@@ -40,6 +41,27 @@ impl Backend for Zenoh {
     }
 }
 
+/// Two iceoryx2 nodes (two processes' views) on a site of their own: iceoryx2 services are
+/// visible to every process on the host, and tests run in parallel. Subscriber buffers of 2
+/// (iceoryx2's default), so the back-pressure check makes the publisher wait.
+struct Iceoryx2;
+
+impl Backend for Iceoryx2 {
+    fn name(&self) -> String {
+        "iceoryx2".into()
+    }
+    fn pair(&self, site: &str) -> (Box<dyn Bus>, Box<dyn Bus>) {
+        let site = format!("{site}-{}", std::process::id());
+        let cfg = ShmConfig {
+            buffer: 2,
+            ..ShmConfig::default()
+        };
+        let consumer = Iceoryx2Bus::open(&cfg, &site, "consumer").expect("consumer node");
+        let producer = Iceoryx2Bus::open(&cfg, &site, "producer").expect("producer node");
+        (Box::new(consumer), Box::new(producer))
+    }
+}
+
 struct Memory;
 
 impl Backend for Memory {
@@ -72,6 +94,21 @@ fn assert_conforms(b: &dyn Backend) {
 #[test]
 fn zenoh_keeps_the_bus_contract() {
     assert_conforms(&Zenoh);
+}
+
+#[test]
+fn iceoryx2_keeps_the_bus_contract() {
+    assert_conforms(&Iceoryx2);
+}
+
+#[test]
+fn the_suite_fails_a_lossy_iceoryx2() {
+    let f = failures(&Lossy(Iceoryx2));
+    assert!(
+        f.iter()
+            .any(|e| e.starts_with("back-pressure without loss")),
+        "{f:?}"
+    );
 }
 
 #[test]
