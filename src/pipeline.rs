@@ -35,7 +35,9 @@ use serde::Deserialize;
 use thiserror::Error;
 use toml::Spanned;
 
-use crate::bus::{BusConfig, Topic};
+use crate::bus::routed::Routes;
+use crate::bus::shm_payload::MAX_SAMPLES;
+use crate::bus::{BusConfig, Topic, Transport};
 use crate::component::{BuildCx, BuildError, Component, UpstreamDt};
 use crate::core::msg::validate_id;
 use crate::sinks::SinkConfig;
@@ -76,6 +78,9 @@ pub struct Entry {
     pub type_name: String,
     pub inputs: Vec<Topic>,
     pub output: Option<Topic>,
+    /// The edge machine it runs on (a label): links between components of one host may take
+    /// shared memory (`[bus] local`).
+    pub host: Option<String>,
     pub config: ComponentConfig,
     pub location: Location,
 }
@@ -262,16 +267,18 @@ impl Pipeline {
             }
         }
         problems.extend(check_wiring(path, &components));
-        if !problems.is_empty() {
-            return Err(PipelineError::Invalid(problems));
-        }
-        Ok(Pipeline {
+        let p = Pipeline {
             path: path.to_path_buf(),
             base_dir,
             site,
             bus,
             components,
-        })
+        };
+        problems.extend(p.check_links());
+        if !problems.is_empty() {
+            return Err(PipelineError::Invalid(problems));
+        }
+        Ok(p)
     }
 
     pub fn entry(&self, id: &str) -> Option<&Entry> {
@@ -294,6 +301,114 @@ impl Pipeline {
             .filter(|e| e.inputs.contains(topic))
             .map(|e| e.id.clone())
             .collect()
+    }
+
+    /// The hosts the producers and consumers of `topic` name (`None`: no host named).
+    fn hosts_of(&self, topic: &Topic) -> BTreeSet<Option<&str>> {
+        self.components
+            .iter()
+            .filter(|e| e.output.as_ref() == Some(topic) || e.inputs.contains(topic))
+            .map(|e| e.host.as_deref())
+            .collect()
+    }
+
+    /// The transport of `topic` between `touchdown stage` processes: the `[bus.links]`
+    /// override, else `[bus] local` if every producer and consumer is on one host, else zenoh.
+    pub fn transport(&self, topic: &Topic) -> Transport {
+        if let Some(t) = self.bus.links.get(&topic.to_string()) {
+            return *t;
+        }
+        if self.bus.local == Transport::Iceoryx2 && self.hosts_of(topic).len() <= 1 {
+            Transport::Iceoryx2
+        } else {
+            Transport::Zenoh
+        }
+    }
+
+    /// Every topic a process running `only` (or every component) reads or writes, with its
+    /// transport between stage processes, and who reads and writes what.
+    pub fn routes(&self, only: Option<&str>) -> Routes {
+        let mut r = Routes::default();
+        for e in &self.components {
+            r.inputs.insert(e.id.clone(), e.inputs.clone());
+            if let Some(t) = &e.output {
+                r.outputs.insert(e.id.clone(), t.clone());
+            }
+            if only.is_none_or(|id| id == e.id) {
+                for t in e.inputs.iter().chain(&e.output) {
+                    r.topics.insert(t.clone(), self.transport(t));
+                }
+            }
+        }
+        r
+    }
+
+    /// Applications outside the pipeline that `entry` waits for before it starts (a gateway's
+    /// `wait_for`): liveliness tokens on the site's health keys.
+    pub fn external_consumers(&self, entry: &Entry) -> BTreeSet<String> {
+        match &entry.config {
+            ComponentConfig::Sink(c) => c.wait_for().iter().cloned().collect(),
+            _ => BTreeSet::new(),
+        }
+    }
+
+    /// Links whose transport cannot work as configured.
+    fn check_links(&self) -> Vec<Problem> {
+        let top = Location {
+            file: self.path.clone(),
+            line: 1,
+            col: 1,
+        };
+        let mut out = Vec::new();
+        for (name, t) in &self.bus.links {
+            let Ok(topic) = name.parse::<Topic>() else {
+                continue;
+            };
+            if self.producers(&topic).is_empty() {
+                out.push(Problem {
+                    location: top.clone(),
+                    message: format!("[bus.links]: no component produces {topic}"),
+                });
+            }
+            let hosts = self.hosts_of(&topic);
+            if *t == Transport::Iceoryx2 && hosts.len() > 1 {
+                out.push(Problem {
+                    location: top.clone(),
+                    message: format!(
+                        "[bus.links]: {topic} = \"iceoryx2\" but its components are on hosts {hosts:?}: shared memory reaches only one host"
+                    ),
+                });
+            }
+        }
+        for e in &self.components {
+            if matches!(&e.config, ComponentConfig::Sink(c) if c.is_gateway()) {
+                for t in &e.inputs {
+                    if self.transport(t) != Transport::Iceoryx2 {
+                        out.push(Problem {
+                            location: e.location.clone(),
+                            message: format!(
+                                "sinks {:?}: {t} travels over zenoh already; a gateway forwards shared-memory links only (set [bus] local = \"iceoryx2\", or drop the input)",
+                                e.id
+                            ),
+                        });
+                    }
+                }
+            }
+            if let (ComponentConfig::Stage(c), Some(t)) = (&e.config, &e.output)
+                && self.transport(t) == Transport::Iceoryx2
+                && let Some(n) = c.samples()
+                && n > MAX_SAMPLES
+            {
+                out.push(Problem {
+                    location: e.location.clone(),
+                    message: format!(
+                        "stages {:?}: samples = {n}, but {t} travels over iceoryx2, whose predictions hold at most {MAX_SAMPLES}",
+                        e.id
+                    ),
+                });
+            }
+        }
+        out
     }
 
     /// The dt of the window stage(s) producing `entry`'s first input.
@@ -422,6 +537,12 @@ fn parse_entry(
     let mut errs = Vec::new();
     let id = take_str(&mut t, "id", &mut errs);
     let type_name = take_str(&mut t, "type", &mut errs);
+    let host = take_str(&mut t, "host", &mut errs);
+    if let Some(h) = &host
+        && let Err(e) = validate_id("host", h)
+    {
+        errs.push(e.to_string());
+    }
     if id.is_none() {
         errs.push("missing `id`".into());
     }
@@ -502,6 +623,7 @@ fn parse_entry(
         type_name,
         inputs,
         output,
+        host,
         config,
         location,
     };

@@ -36,9 +36,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use serde::{Deserialize, Serialize};
 
-use super::shm_payload::{
-    Frame, PositionShm, PredictionShm, ScoreShm, Shm, Text, WindowShm, kind,
-};
+use super::shm_payload::{Frame, PositionShm, PredictionShm, ScoreShm, Shm, Text, WindowShm, kind};
 use super::{Bus, BusError, Declared, Delivery, Payload, Publish, Receipts, Topic, topic};
 use crate::core::msg::{Message, Outgoing, Stats};
 
@@ -401,19 +399,23 @@ impl Iceoryx2Bus {
             .event()
             .max_notifiers(1)
             .max_listeners(1)
+            .max_nodes(self.cfg.max_nodes)
             .open()
         {
             Ok(service) => Ok(service.dynamic_config().number_of_listeners() > 0),
             // Not there yet (or being created).
-            Err(_) => Ok(false),
+            Err(e) => {
+                tracing::trace!(component, error = ?e, "not alive yet");
+                Ok(false)
+            }
         }
     }
 }
 
 fn node_config(cfg: &ShmConfig) -> Result<Config, BusError> {
     let mut config = Config::default();
-    config.global.prefix = FileName::new(cfg.prefix.as_bytes())
-        .map_err(|e| err("iceoryx2 prefix", &cfg.prefix, e))?;
+    config.global.prefix =
+        FileName::new(cfg.prefix.as_bytes()).map_err(|e| err("iceoryx2 prefix", &cfg.prefix, e))?;
     Ok(config)
 }
 
@@ -839,6 +841,14 @@ impl Bus for Iceoryx2Bus {
             .send()
             .map_err(|e| put_err(&port.key, e))?;
         Ok(())
+    }
+
+    fn export(&self, topic: &Topic) -> Result<Option<Box<dyn Publish>>, BusError> {
+        Err(BusError::Declare {
+            what: "gateway publisher",
+            key: topic.root(&self.site),
+            why: "a shared-memory bus alone has no zenoh face".into(),
+        })
     }
 
     fn close(&self) {

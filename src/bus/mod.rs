@@ -27,11 +27,12 @@
 pub mod conformance;
 pub mod iceoryx2;
 pub mod memory;
+pub mod routed;
 pub mod shm_payload;
 pub mod topic;
 pub mod zenoh;
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
@@ -67,6 +68,36 @@ pub struct BusConfig {
     /// Seconds between each component's stats snapshots on `stats/<component>` (0: none).
     #[serde(default = "default_stats_every")]
     pub stats_every: f64,
+    /// How `touchdown stage` processes on one host reach each other: `zenoh` (default) or
+    /// `iceoryx2` (shared memory). A link (a topic, its producers and its consumers) is local
+    /// when all of them name the same `host`, or none names one. `touchdown run` keeps every
+    /// link inside its one process.
+    #[serde(default)]
+    pub local: Transport,
+    /// Per-link override, by topic: `[bus.links] window = "zenoh"`.
+    #[serde(default)]
+    pub links: BTreeMap<String, Transport>,
+    /// Limits of the iceoryx2 services (`[bus.iceoryx2]`).
+    #[serde(default)]
+    pub iceoryx2: iceoryx2::ShmConfig,
+}
+
+/// The transport of a link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transport {
+    #[default]
+    Zenoh,
+    Iceoryx2,
+}
+
+impl std::fmt::Display for Transport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Transport::Zenoh => "zenoh",
+            Transport::Iceoryx2 => "iceoryx2",
+        })
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -100,6 +131,9 @@ impl Default for BusConfig {
             startup_timeout: default_startup_timeout(),
             queue: default_queue(),
             stats_every: default_stats_every(),
+            local: Transport::Zenoh,
+            links: BTreeMap::new(),
+            iceoryx2: iceoryx2::ShmConfig::default(),
         }
     }
 }
@@ -130,6 +164,12 @@ impl BusConfig {
         if !(self.stats_every >= 0.0 && self.stats_every.is_finite()) {
             out.push(format!("stats_every = {} must be >= 0", self.stats_every));
         }
+        for topic in self.links.keys() {
+            if let Err(e) = topic.parse::<Topic>() {
+                out.push(format!("links.{topic:?}: {e}"));
+            }
+        }
+        out.extend(self.iceoryx2.problems());
         out
     }
 }
@@ -247,6 +287,14 @@ pub trait Bus: Send + Sync {
     /// Publishes a component's counters on its stats key. Must never wait for a reader: a
     /// snapshot a slow reader cannot take is dropped.
     fn publish_stats(&self, stats: &Stats) -> Result<(), BusError>;
+
+    /// For a gateway: a publisher of `topic` on the bus's zenoh face, where applications outside
+    /// the pipeline see it under the documented keys and schemas; `None` when the topic travels
+    /// over zenoh here already (they see it without a gateway).
+    fn export(&self, topic: &Topic) -> Result<Option<Box<dyn Publish>>, BusError> {
+        let _ = topic;
+        Ok(None)
+    }
 
     /// Closes the bus; what is still in flight may be dropped (wait for receipts first).
     fn close(&self);

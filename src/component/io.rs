@@ -9,7 +9,7 @@ use std::time::Instant;
 use tracing::{trace, warn};
 
 use crate::bus::{BusError, Delivery, Payload, Publish, Topic};
-use crate::core::msg::Data;
+use crate::core::msg::{Data, Outgoing};
 
 /// One message addressed to a vehicle, as a component receives it.
 #[derive(Debug)]
@@ -45,6 +45,8 @@ struct Input {
     topic: Topic,
     /// Producers of this topic that have not yet ended.
     pending: BTreeSet<String>,
+    /// Those that have.
+    ended: BTreeSet<String>,
 }
 
 pub struct Io {
@@ -56,6 +58,8 @@ pub struct Io {
     warned_pending: bool,
     inputs: Vec<Input>,
     output: Option<Box<dyn Publish>>,
+    /// Per input, a publisher of the same topic on the zenoh face (a gateway's).
+    exports: Vec<Option<Box<dyn Publish>>>,
     /// Shared with the runtime's stats publisher, which reads it every second.
     counters: Arc<Mutex<Counters>>,
     life: Arc<Mutex<Life>>,
@@ -131,9 +135,14 @@ impl Io {
             warned_pending: false,
             inputs: inputs
                 .into_iter()
-                .map(|(topic, pending)| Input { topic, pending })
+                .map(|(topic, pending)| Input {
+                    topic,
+                    pending,
+                    ended: BTreeSet::new(),
+                })
                 .collect(),
             output,
+            exports: Vec::new(),
             counters: Arc::new(Mutex::new(Counters::default())),
             life: Arc::new(Mutex::new(life)),
         }
@@ -273,6 +282,7 @@ impl Io {
                 let input = self.inputs.get_mut(input)?;
                 if input.pending.remove(&producer) {
                     tracing::debug!(topic = %input.topic, %producer, "end of stream");
+                    input.ended.insert(producer);
                 } else {
                     warn!(topic = %input.topic, %producer, "end of stream from an unexpected producer, ignored")
                 }
@@ -288,6 +298,32 @@ impl Io {
             lock(&self.counters).sent += 1;
         }
         Ok(())
+    }
+
+    /// Gives inputs publishers of their topics on the zenoh face (`None`: not forwarded).
+    pub fn set_exports(&mut self, exports: Vec<Option<Box<dyn Publish>>>) {
+        self.exports = exports;
+    }
+
+    /// Whether input `input` is forwarded.
+    pub fn exports(&self, input: usize) -> bool {
+        matches!(self.exports.get(input), Some(Some(_)))
+    }
+
+    /// Forwards `msg`, received on `input`, onto the input's zenoh face; `false` if the input
+    /// is not forwarded.
+    pub fn export(
+        &mut self,
+        input: usize,
+        vehicle: &str,
+        msg: Outgoing<'_>,
+    ) -> Result<bool, BusError> {
+        let Some(Some(out)) = self.exports.get_mut(input) else {
+            return Ok(false);
+        };
+        out.put(vehicle, msg)?;
+        lock(&self.counters).sent += 1;
+        Ok(true)
     }
 
     /// Decodes a payload; one that does not decode is counted and logged as `malformed`.
@@ -358,6 +394,14 @@ impl Io {
     /// Publishes end of stream on the output. Called by the runtime when `run` returns.
     pub fn finish(&mut self) -> Result<(), BusError> {
         self.ended();
+        // A forwarded topic ends on zenoh as it ended here: each producer that ended, by name.
+        for (input, out) in self.inputs.iter().zip(self.exports.iter_mut()) {
+            if let Some(out) = out {
+                for producer in &input.ended {
+                    out.end(producer)?;
+                }
+            }
+        }
         match &mut self.output {
             Some(out) => out.end(&self.id),
             None => Ok(()),

@@ -21,8 +21,10 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 use tracing::{Instrument, error, info, info_span};
 
+use crate::bus::iceoryx2::Iceoryx2Bus;
+use crate::bus::routed::RoutedBus;
 use crate::bus::zenoh::ZenohBus;
-use crate::bus::{Bus, BusError};
+use crate::bus::{Bus, BusError, Transport};
 use crate::component::{BuildError, Component, ComponentError, Counters, Io, Probe};
 use crate::core::msg::{Stats, now_ns};
 use crate::pipeline::{Entry, Pipeline, Role};
@@ -56,11 +58,31 @@ pub struct ComponentReport {
 }
 
 /// Runs `only` (one component id) or every component of `p` until they end, on zenoh.
+///
+/// A `stage` process whose links are local to its host (`[bus] local = "iceoryx2"`) takes
+/// shared memory for those and zenoh for the rest; `run` keeps every link in its one process.
 pub fn run(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, RunError> {
     let built = build(p, only)?;
     let bus = ZenohBus::open(&p.bus, &p.site)?;
     info!(site = %p.site, listen = ?p.bus.listen, connect = ?p.bus.connect, "bus open");
-    run_on(&bus, p, built)
+    let routes = p.routes(only);
+    match only {
+        Some(id) if routes.any_local() => {
+            let local: Vec<String> = routes
+                .topics
+                .iter()
+                .filter(|(_, t)| **t == Transport::Iceoryx2)
+                .map(|(topic, _)| topic.to_string())
+                .collect();
+            let shm = Iceoryx2Bus::open(&p.bus.iceoryx2, &p.site, &format!("{}/{id}", p.site))?;
+            info!(
+                ?local,
+                "shared memory (iceoryx2) for the links local to this host"
+            );
+            run_on(&RoutedBus::new(bus, shm, routes), p, built)
+        }
+        _ => run_on(&bus, p, built),
+    }
 }
 
 /// A built component of a pipeline.
@@ -120,15 +142,25 @@ pub fn run_on(
         }
         declared.push(bus.announce(&e.id)?);
         let (stop_tx, stop_rx) = flume::bounded::<()>(1);
-        let io = Io::new(&e.id, &p.site, rx, stop_rx, inputs, output);
+        let mut io = Io::new(&e.id, &p.site, rx, stop_rx, inputs, output);
+        if matches!(&e.config, crate::pipeline::ComponentConfig::Sink(c) if c.is_gateway()) {
+            let exports = e
+                .inputs
+                .iter()
+                .map(|t| bus.export(t))
+                .collect::<Result<Vec<_>, _>>()?;
+            io.set_exports(exports);
+        }
         prepared.push((e, c, io, subs, stop_tx));
     }
 
     // Producers wait for their consumers (which may be other processes) to be alive.
+    // And a gateway for the applications it forwards to.
     let consumers: BTreeSet<String> = prepared
         .iter()
         .filter_map(|(e, ..)| e.output.as_ref())
         .flat_map(|t| p.consumers(t))
+        .chain(prepared.iter().flat_map(|(e, ..)| p.external_consumers(e)))
         .collect();
     info!(waiting_for = ?consumers, "waiting for consumers");
     let timeout = Duration::from_secs_f64(p.bus.startup_timeout);

@@ -55,6 +55,15 @@ impl StageConfig {
         matches!(self, Self::Score(_))
     }
 
+    /// Samples each prediction of this stage carries (predictors that draw them).
+    pub fn samples(&self) -> Option<usize> {
+        match self {
+            Self::Gan(c) => Some(c.samples),
+            Self::Gmr(c) => Some(c.samples),
+            _ => None,
+        }
+    }
+
     /// The step of the windows this stage emits (a window stage's dt).
     pub fn output_dt(&self) -> Option<f64> {
         match self {
