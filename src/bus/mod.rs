@@ -296,6 +296,16 @@ pub trait Bus: Send + Sync {
         Ok(None)
     }
 
+    /// For a gateway: receipts, on the zenoh face, of `producer`'s end of stream forwarded to
+    /// applications outside the pipeline (`consumers`), which confirm it as a component does.
+    fn export_receipts(
+        &self,
+        producer: &str,
+        consumers: BTreeSet<String>,
+    ) -> Result<Box<dyn Receipts>, BusError> {
+        self.receipts(producer, consumers)
+    }
+
     /// Closes the bus; what is still in flight may be dropped (wait for receipts first).
     fn close(&self);
 }

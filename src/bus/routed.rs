@@ -151,6 +151,14 @@ impl Bus for RoutedBus {
         }
     }
 
+    fn export_receipts(
+        &self,
+        producer: &str,
+        consumers: BTreeSet<String>,
+    ) -> Result<Box<dyn Receipts>, BusError> {
+        self.zenoh.receipts(producer, consumers)
+    }
+
     fn close(&self) {
         self.shm.close();
         self.zenoh.close();

@@ -149,6 +149,18 @@ pub fn run_on(
                 .iter()
                 .map(|t| bus.export(t))
                 .collect::<Result<Vec<_>, _>>()?;
+            // The applications it waits for confirm each forwarded end of stream, so this
+            // process closes only after they have everything.
+            let clients = p.external_consumers(e);
+            if !clients.is_empty() {
+                for (t, x) in e.inputs.iter().zip(&exports) {
+                    if x.is_some() {
+                        for producer in p.producers(t) {
+                            drains.push(bus.export_receipts(&producer, clients.clone())?);
+                        }
+                    }
+                }
+            }
             io.set_exports(exports);
         }
         prepared.push((e, c, io, subs, stop_tx));

@@ -153,3 +153,78 @@ fn python_client_decodes_live_predictions_and_pyarrow_duckdb_read_the_parquet_af
     let sum_x1: f64 = predictions.iter().map(|p| p.points[0][0]).sum();
     assert!((v["prediction"]["sum_x1"].as_f64().unwrap() - sum_x1).abs() < 1e-9);
 }
+
+/// A site whose stages talk over shared memory: the gateway puts its predictions on zenoh, and
+/// the Python client, which the gateway waits for, decodes every one of them (as many as the
+/// Parquet table holds), each producer's end of stream after its data.
+#[test]
+fn python_client_hears_every_prediction_through_the_gateway_of_a_shared_memory_site() {
+    let out = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let site = format!("gw{port}");
+    let data = out.path().join("data");
+    let logs = root().join("out/test-logs/gateway").join(&site);
+    std::fs::create_dir_all(&logs).unwrap();
+    let sub = Command::new(python())
+        .arg(root().join("tests/peers/zenoh_subscriber.py"))
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--key", &format!("touchdown/{site}/prediction/**")])
+        .arg("--schemas")
+        .arg(root().join("schemas/wire"))
+        .args(["--until-ends", "cv,gmr,gan", "--timeout", "150"])
+        .args(["--token", &format!("touchdown/{site}/health/pyclient")])
+        .args(["--linger-while", &format!("touchdown/{site}/health/gateway")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stages = Vec::new();
+    for id in [
+        "gateway", "parquet", "score", "cv", "gmr", "gan", "window", "replay",
+    ] {
+        let mut cmd = Command::new(bin());
+        cmd.args(["stage", id, "--pipeline", "pipelines/local.toml"])
+            .args(["--set", &format!("site=\"{site}\"")])
+            .args(["--set", &format!("parquet.dir=\"{}\"", data.display())])
+            .args(["--set", "gateway.wait_for=[\"pyclient\"]"])
+            .current_dir(root())
+            .env("RUST_LOG", "info")
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(logs.join(format!("{id}.log"))).unwrap());
+        if id == "gateway" {
+            cmd.args(["--listen", &format!("tcp/127.0.0.1:{port}")]);
+        } else {
+            cmd.arg("--no-listen");
+        }
+        stages.push((id, Guard::spawn(&mut cmd)));
+    }
+    for (id, p) in stages.iter_mut().rev() {
+        let st = p.wait_or(
+            Duration::from_secs(150),
+            &format!("stage {id} (logs in {})", logs.display()),
+        );
+        assert!(st.success(), "stage {id}: {st} (logs in {})", logs.display());
+    }
+    let sub = sub.wait_with_output().unwrap();
+    assert!(
+        sub.status.success(),
+        "python subscriber failed: {}",
+        String::from_utf8_lossy(&sub.stderr)
+    );
+    let last: serde_json::Value = serde_json::from_str(
+        String::from_utf8(sub.stdout)
+            .unwrap()
+            .lines()
+            .last()
+            .expect("a summary line"),
+    )
+    .unwrap();
+    let predictions: Vec<Prediction> = read_table(&data).unwrap();
+    assert!(predictions.len() > 1000);
+    assert_eq!(
+        last["predictions"].as_u64().unwrap() as usize,
+        predictions.len(),
+        "predictions the Python client decoded vs rows in Parquet"
+    );
+}

@@ -3,7 +3,13 @@ eclipse-zenoh Python client and decodes them from the schema files alone.
 
 Each sample's zenoh encoding names its schema (application/json;<schema id>); the payload is
 validated against schemas/wire/<schema id>.schema.json and printed as one JSON line.
-Exits 0 after --count predictions, 3 if they did not arrive within --timeout seconds.
+Exits 0 after --count predictions, or with --until-ends once every named producer's end of
+stream has arrived (then prints {"predictions": N} last); 3 if that did not happen within
+--timeout seconds. --token declares a liveliness token once the subscription is declared, so a
+gateway that waits for it forwards nothing before this client can hear it; with a token, each
+end of stream is confirmed on touchdown/<site>/done/<producer>/<id> (the receipt a component
+sends), and --linger-while KEY keeps the session open until that liveliness token (the
+gateway's) is gone, so the receipts reach it before this client closes.
 """
 
 from __future__ import annotations
@@ -27,7 +33,11 @@ def main() -> int:
     ap.add_argument("--schemas", required=True, type=Path)
     ap.add_argument("--count", type=int, default=20)
     ap.add_argument("--timeout", type=float, default=60.0)
+    ap.add_argument("--until-ends", default="", help="comma-separated producer ids")
+    ap.add_argument("--token", default="", help="touchdown/<site>/health/<id> to declare")
+    ap.add_argument("--linger-while", default="", help="liveliness key to outlive")
     a = ap.parse_args()
+    until_ends = {p for p in a.until_ends.split(",") if p}
 
     # Watchdog: never hang the test.
     threading.Timer(a.timeout, lambda: os._exit(3)).start()
@@ -46,8 +56,20 @@ def main() -> int:
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
     got = 0
+    ended: set[str] = set()
     with zenoh.open(conf) as session:
         sub = session.declare_subscriber(a.key)
+        gone = threading.Event()
+        if a.linger_while:
+
+            def on_token(sample: zenoh.Sample) -> None:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    gone.set()
+
+            watch = session.liveliness().declare_subscriber(a.linger_while, on_token)
+        # Declared after the subscriber, on the same session: whoever sees it sees the
+        # subscription too.
+        token = session.liveliness().declare_token(a.token) if a.token else None
         for sample in sub:
             encoding = str(sample.encoding)
             mime, _, schema_id = encoding.partition(";")
@@ -56,15 +78,31 @@ def main() -> int:
                 return 2
             msg: dict[str, Any] = json.loads(sample.payload.to_bytes())
             validator(schema_id).validate(msg)
+            if schema_id == "touchdown.eos.v1":
+                ended.add(msg["producer"])
+                if a.token:
+                    prefix, _, me = a.token.rpartition("/health/")
+                    session.put(f"{prefix}/done/{msg['producer']}/{me}", b"")
+                if until_ends and until_ends <= ended:
+                    break
+                continue
             if schema_id != "touchdown.prediction.v1":
-                continue  # end of stream on the topic root
+                continue
+            got += 1
+            if until_ends:
+                continue
             print(
                 json.dumps({"key": str(sample.key_expr), "schema": schema_id, "msg": msg}),
                 flush=True,
             )
-            got += 1
             if got >= a.count:
                 break
+        if until_ends:
+            print(json.dumps({"predictions": got}), flush=True)
+        if a.linger_while:
+            gone.wait()
+            del watch
+        del token
     os._exit(0)
 
 
