@@ -18,4 +18,5 @@ mod onnx_runtime;
 mod ops_behaviour;
 mod peer_python;
 mod shipped_models;
+mod shm_recovery;
 mod startup_routes;
