@@ -284,6 +284,32 @@ pub enum FitCommand {
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// Window-to-prediction latency between two processes on one host (a real cv stage
+    /// process), iceoryx2 beside zenoh in one run: idle CPU of the waiting stage, each paced
+    /// load (vehicles windowing at 10 Hz), and a flood (the largest rate without loss).
+    Bus {
+        /// Paced loads, in vehicles (each 10 windows/s).
+        #[arg(long, value_delimiter = ',', default_value = "100,1000")]
+        vehicles: Vec<u32>,
+        /// Seconds of each paced load.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Seconds the stage waits idle, for its CPU.
+        #[arg(long, default_value_t = 10.0)]
+        idle: f64,
+        /// Windows of the flood.
+        #[arg(long, default_value_t = 100_000)]
+        flood: u64,
+        /// iceoryx2 subscriber buffer (and the stage's queue), samples.
+        #[arg(long, default_value_t = 64)]
+        buffer: usize,
+        /// Where the generated pipelines and the stage's logs go.
+        #[arg(long, default_value = "out/bench-bus")]
+        out: PathBuf,
+        /// Also write the rows as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Positions per second the mavlink source takes from loopback UDP, lost and CPU, at each
     /// target rate (median of --repeat runs each).
     Mavlink {

@@ -18,6 +18,15 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             out,
             args,
         } => bench_pipeline(&pipeline, repeat, &out, &args),
+        BenchCommand::Bus {
+            vehicles,
+            seconds,
+            idle,
+            flood,
+            buffer,
+            out,
+            json,
+        } => bench_bus(vehicles, seconds, idle, flood, buffer, out, json.as_deref()),
         BenchCommand::Mavlink {
             rates,
             seconds,
@@ -46,6 +55,86 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             python,
         } => bench_gmr(&model, &data, &batch, repeat, python.as_deref()),
     }
+}
+
+fn bench_bus(
+    vehicles: Vec<u32>,
+    seconds: f64,
+    idle: f64,
+    flood: u64,
+    buffer: usize,
+    out: std::path::PathBuf,
+    json: Option<&Path>,
+) -> Result<()> {
+    use touchdown::offline::bench_bus::{BusBench, run};
+    let b = BusBench {
+        exe: std::env::current_exe()?,
+        dir: out,
+        loads: vehicles,
+        seconds,
+        idle_seconds: idle,
+        flood,
+        buffer,
+    };
+    let rows = run(&b)?;
+    println!(
+        "window -> cv stage (its own process) -> prediction, one host; latency = receive time - window created_ns; {seconds} s a load, idle {idle} s, flood {flood} windows, buffer {buffer}\n"
+    );
+    println!(
+        "| transport | phase | windows/s target | sent | received | achieved /s | median µs | p99 µs | max µs | stage CPU (cores) | client CPU (cores) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    let num = |v: f64, d: usize| {
+        if v.is_finite() {
+            format!("{v:.d$}")
+        } else {
+            "-".into()
+        }
+    };
+    for r in &rows {
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.4} | {} |",
+            r.transport,
+            r.phase,
+            if r.target_hz.is_finite() {
+                num(r.target_hz, 0)
+            } else {
+                "max".into()
+            },
+            r.sent,
+            r.received,
+            num(r.achieved_hz, 0),
+            num(r.median_us, 0),
+            num(r.p99_us, 0),
+            num(r.max_us, 0),
+            r.stage_cpu,
+            num(r.client_cpu, 3),
+        );
+    }
+    let by = |t: &str, phase: &str| {
+        rows.iter()
+            .find(|r| r.transport == t && r.phase == phase)
+            .cloned()
+    };
+    println!("\nzenoh / iceoryx2, same phase:\n");
+    println!("| phase | median latency | p99 latency | achieved rate | stage CPU |");
+    println!("|---|---|---|---|---|");
+    for r in rows.iter().filter(|r| r.transport == "iceoryx2") {
+        if let Some(z) = by("zenoh", &r.phase) {
+            println!(
+                "| {} | {} | {} | {} | {} |",
+                r.phase,
+                num(z.median_us / r.median_us, 1),
+                num(z.p99_us / r.p99_us, 1),
+                num(z.achieved_hz / r.achieved_hz, 2),
+                num(z.stage_cpu / r.stage_cpu, 2),
+            );
+        }
+    }
+    if let Some(path) = json {
+        std::fs::write(path, serde_json::to_string_pretty(&rows)?)?;
+    }
+    Ok(())
 }
 
 fn bench_pipeline(pipeline: &Path, repeat: usize, out: &Path, args: &PipelineArgs) -> Result<()> {

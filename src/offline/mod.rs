@@ -3,6 +3,7 @@
 //! never a stage.
 
 pub mod bench;
+pub mod bench_bus;
 pub mod bench_mavlink;
 pub mod eval;
 pub mod fit_gmr;

@@ -108,7 +108,14 @@ fn assert_same_rows(one: &std::path::Path, many: &std::path::Path) {
     let pa: Vec<Position> = read_table(one).unwrap();
     let pb: Vec<Position> = read_table(many).unwrap();
     assert_eq!(pa.len(), pb.len());
-    let key = |p: &Position| (p.vehicle.clone(), p.seq, p.t_ns, p.point().map(f64::to_bits));
+    let key = |p: &Position| {
+        (
+            p.vehicle.clone(),
+            p.seq,
+            p.t_ns,
+            p.point().map(f64::to_bits),
+        )
+    };
     let mut ka: Vec<_> = pa.iter().map(key).collect();
     let mut kb: Vec<_> = pb.iter().map(key).collect();
     ka.sort();
@@ -116,7 +123,14 @@ fn assert_same_rows(one: &std::path::Path, many: &std::path::Path) {
     assert_eq!(ka, kb, "positions differ");
     let wa: Vec<Window> = read_table(one).unwrap();
     let wb: Vec<Window> = read_table(many).unwrap();
-    let wkey = |w: &Window| (w.vehicle.clone(), w.seq, w.t_last_ns, format!("{:?}", w.points));
+    let wkey = |w: &Window| {
+        (
+            w.vehicle.clone(),
+            w.seq,
+            w.t_last_ns,
+            format!("{:?}", w.points),
+        )
+    };
     let mut ka: Vec<_> = wa.iter().map(wkey).collect();
     let mut kb: Vec<_> = wb.iter().map(wkey).collect();
     ka.sort();
@@ -130,7 +144,11 @@ fn assert_same_rows(one: &std::path::Path, many: &std::path::Path) {
     assert_eq!(sa.keys().collect::<Vec<_>>(), sb.keys().collect::<Vec<_>>());
     for (k, x) in &sa {
         // The GAN's points differ by float32 rounding (above); its score may too.
-        assert!((x - sb[k]).abs() < 1e-3, "score {k:?} differs: {x} vs {}", sb[k]);
+        assert!(
+            (x - sb[k]).abs() < 1e-3,
+            "score {k:?} differs: {x} vs {}",
+            sb[k]
+        );
     }
 }
 

@@ -173,7 +173,10 @@ fn python_client_hears_every_prediction_through_the_gateway_of_a_shared_memory_s
         .arg(root().join("schemas/wire"))
         .args(["--until-ends", "cv,gmr,gan", "--timeout", "150"])
         .args(["--token", &format!("touchdown/{site}/health/pyclient")])
-        .args(["--linger-while", &format!("touchdown/{site}/health/gateway")])
+        .args([
+            "--linger-while",
+            &format!("touchdown/{site}/health/gateway"),
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -204,7 +207,11 @@ fn python_client_hears_every_prediction_through_the_gateway_of_a_shared_memory_s
             Duration::from_secs(150),
             &format!("stage {id} (logs in {})", logs.display()),
         );
-        assert!(st.success(), "stage {id}: {st} (logs in {})", logs.display());
+        assert!(
+            st.success(),
+            "stage {id}: {st} (logs in {})",
+            logs.display()
+        );
     }
     let sub = sub.wait_with_output().unwrap();
     assert!(

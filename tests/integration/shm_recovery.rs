@@ -16,7 +16,13 @@ use touchdown::formats::message_tables::read_table;
 fn stage(id: &str, site: &str, data: &Path, log: &Path) -> Guard {
     Guard::spawn(
         Command::new(bin())
-            .args(["stage", id, "--pipeline", "pipelines/local.toml", "--no-listen"])
+            .args([
+                "stage",
+                id,
+                "--pipeline",
+                "pipelines/local.toml",
+                "--no-listen",
+            ])
             .args(["--set", &format!("site=\"{site}\"")])
             .args(["--set", &format!("parquet.dir=\"{}\"", data.display())])
             .current_dir(root())
@@ -43,9 +49,11 @@ fn a_restarted_stage_cleans_what_a_killed_one_left_and_the_pipeline_completes() 
     let first = logs.join("window-killed.log");
     let mut window = stage("window", &site, &data, &first);
     let killed = window.pid();
-    wait_until("the first window stage to wait for its consumers", Duration::from_secs(60), || {
-        read(&first).contains("waiting for consumers")
-    });
+    wait_until(
+        "the first window stage to wait for its consumers",
+        Duration::from_secs(60),
+        || read(&first).contains("waiting for consumers"),
+    );
     let c = window.0.as_mut().unwrap();
     c.kill().unwrap();
     // Reaped: a zombie would still hold its lock and look alive to iceoryx2.
@@ -54,9 +62,11 @@ fn a_restarted_stage_cleans_what_a_killed_one_left_and_the_pipeline_completes() 
 
     let second = logs.join("window.log");
     let mut procs = vec![("window", stage("window", &site, &data, &second))];
-    wait_until("the restarted window stage to start", Duration::from_secs(60), || {
-        read(&second).contains("waiting for consumers")
-    });
+    wait_until(
+        "the restarted window stage to start",
+        Duration::from_secs(60),
+        || read(&second).contains("waiting for consumers"),
+    );
     let log = read(&second);
     let line = log
         .lines()
@@ -76,7 +86,11 @@ fn a_restarted_stage_cleans_what_a_killed_one_left_and_the_pipeline_completes() 
             Duration::from_secs(120),
             &format!("stage {id} (logs in {})", logs.display()),
         );
-        assert!(st.success(), "stage {id}: {st} (logs in {})", logs.display());
+        assert!(
+            st.success(),
+            "stage {id}: {st} (logs in {})",
+            logs.display()
+        );
     }
     let one = tempfile::tempdir().unwrap();
     touchdown::runtime::run(&common::demo(one.path(), &[]), None).unwrap();
