@@ -715,3 +715,132 @@ fn location(path: &Path, text: &str, offset: usize) -> Location {
         col,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small pipeline over shared memory, with extra `[bus]` lines, an extra component and
+    /// the cv stage's host.
+    fn text(bus: &str, cv_host: &str, extra: &str) -> String {
+        format!(
+            r#"site = "s"
+[bus]
+local = "iceoryx2"
+{bus}
+[[sources]]
+id = "src"
+type = "simulate"
+kind = "linear"
+output = "position"
+[[stages]]
+id = "win"
+type = "window"
+input = "position"
+output = "window"
+dt = 0.1
+[[stages]]
+id = "cv"
+type = "cv"
+input = "window"
+output = "prediction/cv"
+{cv_host}
+[[sinks]]
+id = "sink"
+type = "parquet"
+inputs = ["position", "prediction/cv"]
+dir = "x"
+{extra}"#
+        )
+    }
+
+    fn parse(t: &str) -> Result<Pipeline, PipelineError> {
+        Pipeline::parse(t, Path::new("p.toml"), &[])
+    }
+
+    fn problems(t: &str) -> String {
+        match parse(t) {
+            Ok(_) => panic!("accepted:\n{t}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    fn window() -> Topic {
+        Topic::Window
+    }
+
+    fn cv() -> Topic {
+        Topic::Prediction { model: "cv".into() }
+    }
+
+    #[test]
+    fn links_are_local_when_every_end_is_on_one_host() {
+        let p = parse(&text("", "", "")).unwrap();
+        for t in [Topic::Position, window(), cv()] {
+            assert_eq!(p.transport(&t), Transport::Iceoryx2, "{t}");
+        }
+        // cv on another host: its links cross over zenoh, the position link stays local.
+        let p = parse(&text("", "host = \"b\"", "")).unwrap();
+        assert_eq!(p.transport(&Topic::Position), Transport::Iceoryx2);
+        assert_eq!(p.transport(&window()), Transport::Zenoh);
+        assert_eq!(p.transport(&cv()), Transport::Zenoh);
+        // Without `local`, zenoh everywhere; an override wins either way.
+        let zenoh = text("", "", "").replace("local = \"iceoryx2\"", "");
+        assert_eq!(
+            parse(&zenoh).unwrap().transport(&window()),
+            Transport::Zenoh
+        );
+        let p = parse(&text("[bus.links]\nwindow = \"zenoh\"", "", "")).unwrap();
+        assert_eq!(p.transport(&window()), Transport::Zenoh);
+        assert_eq!(p.transport(&cv()), Transport::Iceoryx2);
+        let r = p.routes(Some("cv"));
+        assert_eq!(
+            r.topics.keys().cloned().collect::<Vec<_>>(),
+            vec![window(), cv()]
+        );
+    }
+
+    #[test]
+    fn links_that_cannot_work_are_refused() {
+        let e = problems(&text(
+            "[bus.links]\nwindow = \"iceoryx2\"",
+            "host = \"b\"",
+            "",
+        ));
+        assert!(e.contains("shared memory reaches only one host"), "{e}");
+        let e = problems(&text("[bus.links]\n\"prediction/x\" = \"zenoh\"", "", ""));
+        assert!(e.contains("no component produces prediction/x"), "{e}");
+        let e = problems(&text("[bus.links]\nwindows = \"zenoh\"", "", ""));
+        assert!(e.contains("links.\"windows\""), "{e}");
+        let e = problems(&text("[bus.iceoryx2]\nbuffer = 0", "", ""));
+        assert!(e.contains("iceoryx2.buffer must be > 0"), "{e}");
+        let e = problems(&text("", "host = \"a/b\"", ""));
+        assert!(e.contains("host"), "{e}");
+    }
+
+    #[test]
+    fn a_gateway_forwards_shared_memory_links_only() {
+        let gateway = "[[sinks]]\nid = \"gw\"\ntype = \"gateway\"\ninputs = [\"prediction/cv\"]\n";
+        let p = parse(&text("", "", gateway)).unwrap();
+        let gw = p.entry("gw").unwrap();
+        assert!(p.external_consumers(gw).is_empty());
+        let with_app = format!("{gateway}wait_for = [\"app\"]\n");
+        let p = parse(&text("", "", &with_app)).unwrap();
+        assert_eq!(
+            p.external_consumers(p.entry("gw").unwrap()),
+            BTreeSet::from(["app".to_string()])
+        );
+        // cv on another host: prediction/cv is on zenoh already.
+        let e = problems(&text("", "host = \"b\"", gateway));
+        assert!(e.contains("travels over zenoh already"), "{e}");
+    }
+
+    #[test]
+    fn more_samples_than_shared_memory_holds_are_refused_on_a_local_link() {
+        let gmr = "[[stages]]\nid = \"gmr\"\ntype = \"gmr\"\ninput = \"window\"\noutput = \"prediction/gmr\"\nmodel = \"m.json\"\nsamples = 65\n";
+        let e = problems(&text("", "", gmr));
+        assert!(e.contains("at most 64"), "{e}");
+        let ok = gmr.replace("samples = 65", "samples = 64");
+        parse(&text("", "", &ok)).unwrap();
+    }
+}

@@ -34,77 +34,13 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
-use serde::{Deserialize, Serialize};
 
+pub use super::shm_config::ShmConfig;
 use super::shm_payload::{Frame, PositionShm, PredictionShm, ScoreShm, Shm, Text, WindowShm, kind};
 use super::{Bus, BusError, Declared, Delivery, Payload, Publish, Receipts, Topic, topic};
 use crate::core::msg::{Message, Outgoing, Stats};
 
 type S = ipc_threadsafe::Service;
-
-/// `[bus.iceoryx2]`: the limits every service of a site is created with. Every process of the
-/// site must use the same values (iceoryx2 refuses to open a service with other ones).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ShmConfig {
-    /// Samples a subscriber's buffer holds before its producers wait (iceoryx2's default: 2).
-    pub buffer: usize,
-    /// Publishers per topic: the producers of a topic, one port per process (default 2).
-    pub max_publishers: usize,
-    /// Subscribers per topic: its consumers, and gateways (default 8).
-    pub max_subscribers: usize,
-    /// Processes that may open one service (default 20).
-    pub max_nodes: usize,
-    /// Prefix of iceoryx2's files in /dev/shm and /tmp/iceoryx2: processes with another prefix
-    /// never see these.
-    pub prefix: String,
-}
-
-impl Default for ShmConfig {
-    fn default() -> Self {
-        Self {
-            buffer: 16,
-            max_publishers: 8,
-            max_subscribers: 16,
-            max_nodes: 32,
-            prefix: "td_".into(),
-        }
-    }
-}
-
-impl ShmConfig {
-    pub fn problems(&self) -> Vec<String> {
-        let mut out = Vec::new();
-        for (k, v) in [
-            ("buffer", self.buffer),
-            ("max_publishers", self.max_publishers),
-            ("max_subscribers", self.max_subscribers),
-            ("max_nodes", self.max_nodes),
-        ] {
-            if v == 0 {
-                out.push(format!("iceoryx2.{k} must be > 0"));
-            }
-        }
-        if self.prefix.is_empty()
-            || self.prefix.len() > 32
-            || !self
-                .prefix
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
-        {
-            out.push(format!(
-                "iceoryx2.prefix {:?}: 1 to 32 of [A-Za-z0-9_-]",
-                self.prefix
-            ));
-        }
-        out
-    }
-
-    /// Ports of the answer and receipt services: every consumer may answer every producer.
-    fn control_ports(&self) -> usize {
-        self.max_publishers.max(self.max_subscribers)
-    }
-}
 
 /// What a stale-resource sweep at start-up found.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -951,5 +887,80 @@ impl StatsReader {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stats(received: u64) -> Stats {
+        Stats {
+            site: "s".into(),
+            component: "c".into(),
+            type_name: "cv".into(),
+            received,
+            sent: 0,
+            dropped: BTreeMap::new(),
+            dropped_by_vehicle: BTreeMap::new(),
+            queue: 0,
+            queue_capacity: 1,
+            running_s: 0.0,
+            ended: false,
+            at_ns: 0,
+        }
+    }
+
+    #[test]
+    fn stats_never_wait_for_a_reader_and_reach_one_that_reads() {
+        let site = format!("stats-{}", std::process::id());
+        let bus = Iceoryx2Bus::open(&ShmConfig::default(), &site, "stats-test").unwrap();
+        let reader = StatsReader::open(&bus).unwrap();
+        // Far more than the reader's buffer, unread: the oldest are overwritten, none waits.
+        for i in 0..1000 {
+            bus.publish_stats(&stats(i)).unwrap();
+        }
+        let got = reader.drain();
+        assert_eq!(got["c"].received, 999);
+        bus.publish_stats(&stats(5000)).unwrap();
+        assert_eq!(reader.drain()["c"].received, 5000);
+    }
+
+    #[test]
+    fn config_limits_are_checked() {
+        assert!(ShmConfig::default().problems().is_empty());
+        let bad = ShmConfig {
+            max_nodes: 0,
+            prefix: "a/b".into(),
+            ..ShmConfig::default()
+        };
+        let p = bad.problems();
+        assert_eq!(p.len(), 2, "{p:?}");
+    }
+
+    #[test]
+    fn a_message_of_another_type_is_refused_by_name() {
+        let site = format!("types-{}", std::process::id());
+        let bus = Iceoryx2Bus::open(&ShmConfig::default(), &site, "types-test").unwrap();
+        let mut out = bus.publisher(&Topic::Window).unwrap();
+        let score = crate::core::msg::Score {
+            site: "s".into(),
+            vehicle: "v".into(),
+            model: "cv".into(),
+            scorer: "d".into(),
+            window_seq: 0,
+            t_last_ns: 0,
+            score: 0.0,
+            window_created_ns: 0,
+            scored_ns: 0,
+        };
+        let e = out
+            .put("v", Outgoing::Score(&score))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("touchdown.score.v1") && e.contains("touchdown.window.v2"),
+            "{e}"
+        );
     }
 }

@@ -28,6 +28,7 @@ pub mod conformance;
 pub mod iceoryx2;
 pub mod memory;
 pub mod routed;
+pub mod shm_config;
 pub mod shm_payload;
 pub mod topic;
 pub mod zenoh;
@@ -79,7 +80,7 @@ pub struct BusConfig {
     pub links: BTreeMap<String, Transport>,
     /// Limits of the iceoryx2 services (`[bus.iceoryx2]`).
     #[serde(default)]
-    pub iceoryx2: iceoryx2::ShmConfig,
+    pub iceoryx2: shm_config::ShmConfig,
 }
 
 /// The transport of a link.
@@ -133,7 +134,7 @@ impl Default for BusConfig {
             stats_every: default_stats_every(),
             local: Transport::Zenoh,
             links: BTreeMap::new(),
-            iceoryx2: iceoryx2::ShmConfig::default(),
+            iceoryx2: shm_config::ShmConfig::default(),
         }
     }
 }
