@@ -1,6 +1,7 @@
-//! `./ops/behaviour DIR`, run exactly as the README shows it: it writes the demo's counters and
-//! report and `touchdown eval` of every shipped model on its val file, the files a refactor's
-//! before and after are compared by.
+//! The ops scripts the README shows, run exactly as it shows them. `./ops/behaviour DIR`
+//! writes the demo's counters and report and `touchdown eval` of every shipped model on its
+//! val file, the files a refactor's before and after are compared by; `./ops/local-demo` runs
+//! the demo as one process per component over shared memory.
 
 use std::process::Command;
 
@@ -43,4 +44,31 @@ fn the_behaviour_snapshot_runs_as_the_readme_shows_it() {
             serde_json::from_str(&read(&format!("eval-{set}.json"))).expect("eval JSON");
         assert_eq!(json["trajectories"], n, "eval-{set}.json");
     }
+}
+
+/// `./ops/local-demo`, run exactly as the README shows it: every component its own process over
+/// shared memory, then the report of `out/local`, with every window predicted by every model.
+#[test]
+fn the_local_demo_runs_as_the_readme_shows_it() {
+    let out = Command::new("./ops/local-demo")
+        .current_dir(root())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}\n{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("| ADE |"), "{stdout}");
+    assert!(
+        stdout.contains("| predictions | 2342 | 2342 | 2342 |"),
+        "{stdout}"
+    );
+    // Each stage says which links it took over shared memory.
+    let log = std::fs::read_to_string(root().join("out/local-logs/score.log")).unwrap();
+    assert!(
+        log.contains("shared memory (iceoryx2) for the links local to this host"),
+        "{log}"
+    );
 }
