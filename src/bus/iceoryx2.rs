@@ -41,6 +41,7 @@ use super::{Bus, BusError, Declared, Delivery, Payload, Publish, Receipts, Topic
 use crate::core::msg::{Message, Outgoing, Stats};
 
 type S = ipc_threadsafe::Service;
+type StatsService = publish_subscribe::PortFactory<S, [u8], ()>;
 
 /// What a stale-resource sweep at start-up found.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -259,7 +260,7 @@ impl Iceoryx2Bus {
             .create()
             .map_err(|e| err("iceoryx2 publisher", &key, e))?;
         let notifier = self
-            .event_service(&key, self.cfg.max_publishers.max(self.cfg.max_subscribers))?
+            .event_service(&key, self.cfg.control_ports())?
             .notifier_builder()
             .create()
             .map_err(|e| err("iceoryx2 notifier", &key, e))?;
@@ -286,7 +287,7 @@ impl Iceoryx2Bus {
             .create()
             .map_err(|e| err("iceoryx2 subscriber", &key, e))?;
         let listener = self
-            .event_service(&key, self.cfg.max_publishers.max(self.cfg.max_subscribers))?
+            .event_service(&key, self.cfg.control_ports())?
             .listener_builder()
             .create()
             .map_err(|e| err("iceoryx2 listener", &key, e))?;
@@ -319,6 +320,25 @@ impl Iceoryx2Bus {
             ports: Mutex::new(HashMap::new()),
             stats: Mutex::new(None),
         }
+    }
+
+    /// The site's stats service (JSON bytes), and its key.
+    fn stats_service(&self) -> Result<(String, StatsService), BusError> {
+        let key = topic::stats_root(&self.site);
+        let name = self.service_name(&key)?;
+        let service = retry(|| {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<[u8]>()
+                // A monitor that cannot keep up loses old snapshots, never slows the pipeline.
+                .enable_safe_overflow(true)
+                .max_publishers(self.cfg.control_ports())
+                .max_subscribers(self.cfg.control_ports())
+                .max_nodes(self.cfg.max_nodes)
+                .open_or_create()
+        })
+        .map_err(|e| err("iceoryx2 service", &key, e))?;
+        Ok((key, service))
     }
 
     fn health_key(&self, component: &str) -> String {
@@ -533,7 +553,8 @@ impl Subscription {
     /// Handles one frame; `false` once the component has stopped reading or the subscription
     /// is being dropped.
     fn handle<T: Shm>(&mut self, frame: Frame, payload: &T) -> bool {
-        let from = frame.from.get("producer").unwrap_or_default();
+        // Only probes and ends name their producer: no allocation per data frame.
+        let from = || frame.from.get("producer").unwrap_or_default();
         match frame.kind {
             kind::DATA => {
                 let vehicle = match frame.vehicle.get("vehicle") {
@@ -557,6 +578,7 @@ impl Subscription {
                 })
             }
             kind::PROBE => {
+                let from = from();
                 let key = topic::ready_root(&self.bus.site, &from);
                 // A lost answer is answered again at the producer's next probe.
                 if let Err(e) = self.answer(kind::PROBE, &from, &key) {
@@ -565,6 +587,7 @@ impl Subscription {
                 true
             }
             kind::END => {
+                let from = from();
                 let queued = self.deliver(Delivery::End {
                     input: self.input,
                     producer: from.clone(),
@@ -741,20 +764,7 @@ impl Bus for Iceoryx2Bus {
     fn publish_stats(&self, stats: &Stats) -> Result<(), BusError> {
         let mut slot = self.stats.lock().unwrap_or_else(|e| e.into_inner());
         if slot.is_none() {
-            let key = topic::stats_root(&self.site);
-            let name = self.service_name(&key)?;
-            let service = retry(|| {
-                self.node
-                    .service_builder(&name)
-                    .publish_subscribe::<[u8]>()
-                    // A monitor that cannot keep up loses old snapshots, never slows the pipeline.
-                    .enable_safe_overflow(true)
-                    .max_publishers(self.cfg.control_ports())
-                    .max_subscribers(self.cfg.control_ports())
-                    .max_nodes(self.cfg.max_nodes)
-                    .open_or_create()
-            })
-            .map_err(|e| err("iceoryx2 service", &key, e))?;
+            let (key, service) = self.stats_service()?;
             let publisher = service
                 .publisher_builder()
                 .initial_max_slice_len(4096)
@@ -852,19 +862,7 @@ pub struct StatsReader {
 
 impl StatsReader {
     pub fn open(bus: &Iceoryx2Bus) -> Result<Self, BusError> {
-        let key = topic::stats_root(&bus.site);
-        let name = bus.service_name(&key)?;
-        let service = retry(|| {
-            bus.node
-                .service_builder(&name)
-                .publish_subscribe::<[u8]>()
-                .enable_safe_overflow(true)
-                .max_publishers(bus.cfg.control_ports())
-                .max_subscribers(bus.cfg.control_ports())
-                .max_nodes(bus.cfg.max_nodes)
-                .open_or_create()
-        })
-        .map_err(|e| err("iceoryx2 service", &key, e))?;
+        let (key, service) = bus.stats_service()?;
         let subscriber = service
             .subscriber_builder()
             .create()

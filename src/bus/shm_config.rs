@@ -60,7 +60,8 @@ impl ShmConfig {
         out
     }
 
-    /// Ports of the answer and receipt services: every consumer may answer every producer.
+    /// Ports of a service any producer or consumer may use (answers, receipts, wake-ups, stats):
+    /// the larger of the two limits.
     pub(crate) fn control_ports(&self) -> usize {
         self.max_publishers.max(self.max_subscribers)
     }
