@@ -64,6 +64,25 @@ impl ZenohBus {
     }
 }
 
+/// A zenoh router from a standard zenoh JSON5 config file (what `zenohd -c FILE` loads), in
+/// this process: routes between clients as the stock router does. `listen`, if not empty,
+/// replaces the file's listen endpoints.
+pub fn open_router(config: &std::path::Path, listen: &[String]) -> Result<Session, BusError> {
+    let mut c = Config::from_file(config)
+        .map_err(|e| BusError::Open(format!("{}: {e}", config.display())))?;
+    let set = |c: &mut Config, k: &str, v: String| {
+        c.insert_json5(k, &v)
+            .map_err(|e| BusError::Open(format!("config {k} = {v}: {e}")))
+    };
+    set(&mut c, "mode", "\"router\"".to_string())?;
+    if !listen.is_empty() {
+        set(&mut c, "listen/endpoints", json_list(listen))?;
+    }
+    zenoh::open(c)
+        .wait()
+        .map_err(|e| BusError::Open(e.to_string()))
+}
+
 fn json_list(items: &[String]) -> String {
     serde_json::to_string(items).unwrap_or_else(|_| "[]".into())
 }

@@ -98,6 +98,15 @@ pub enum Command {
     Mavsim(MavsimArgs),
     /// The wiring monitor: every vehicle arriving on a site and every component's counters.
     Watch(WatchArgs),
+    /// A zenoh router in this process, from a standard zenoh JSON5 config (`zenohd -c FILE`
+    /// loads the same file), until SIGINT/SIGTERM.
+    Router {
+        #[arg(long, value_name = "FILE", default_value = "ops/zenoh/router.json5")]
+        config: PathBuf,
+        /// Listen on this endpoint instead of the file's (repeatable).
+        #[arg(long, value_name = "EP")]
+        listen: Vec<String>,
+    },
 }
 
 #[derive(Debug, clap::Args)]
@@ -440,11 +449,32 @@ pub fn overrides(args: &PipelineArgs) -> Vec<Override> {
     ov
 }
 
-/// Loads a pipeline file with `args` applied.
+/// Loads a pipeline file with `args` applied. `--connect` endpoints are added to the file's
+/// (or a `--set bus.connect`'s) before the file is checked, so a client-mode bus given its
+/// router on the command line checks as it will run.
 pub fn load(path: &Path, args: &PipelineArgs) -> Result<Pipeline> {
-    let mut p = Pipeline::load(path, &overrides(args))?;
-    p.bus.connect.extend(args.connect.iter().cloned());
-    Ok(p)
+    let mut ov = overrides(args);
+    if !args.connect.is_empty() {
+        let set = ov
+            .iter()
+            .rev()
+            .find(|o| o.target.as_deref() == Some("bus") && o.key == "connect")
+            .and_then(|o| o.value.as_array().cloned());
+        // A file that does not read is reported by Pipeline::load below.
+        let from_file = || {
+            let text = std::fs::read_to_string(path).ok()?;
+            let t: toml::Table = toml::from_str(&text).ok()?;
+            t.get("bus")?.get("connect")?.as_array().cloned()
+        };
+        let mut all = set.or_else(from_file).unwrap_or_default();
+        all.extend(args.connect.iter().cloned().map(toml::Value::String));
+        ov.push(Override {
+            target: Some("bus".into()),
+            key: "connect".into(),
+            value: toml::Value::Array(all),
+        });
+    }
+    Ok(Pipeline::load(path, &ov)?)
 }
 
 #[cfg(test)]

@@ -9,6 +9,7 @@ mod fit;
 mod flights;
 mod mavsim;
 mod report;
+mod router;
 mod run;
 mod watch;
 
@@ -44,5 +45,6 @@ pub fn execute(cli: Cli) -> Result<()> {
         Command::Flights { what } => flights::execute(what),
         Command::Mavsim(args) => mavsim::execute(args),
         Command::Watch(args) => watch::execute(args),
+        Command::Router { config, listen } => router::execute(&config, &listen),
     }
 }
