@@ -16,12 +16,18 @@ export TOUCHDOWN_PYTHON="$ROOT/.venv/bin/python"
 
 log() { printf '\033[1m[ops]\033[0m %s\n' "$*" >&2; }
 
-# System tools the tests use: iproute2's `ip` makes the network namespace of the NatNet
-# multicast test (Debian's package, installed when missing and this is root).
+# System tools the tests use (Debian's packages, installed when missing and this is root):
+# iproute2's `ip` makes the network namespace of the NatNet multicast test, openssl makes the
+# deployment tests' certificates (ops/zenoh/make-certs), systemd's systemd-analyze verifies the
+# units of ops/systemd/.
 ensure_system() {
-  if ! command -v ip >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-    log "installing iproute2 (Debian)"
-    apt-get install -y -qq iproute2 >/dev/null || { apt-get update -qq && apt-get install -y -qq iproute2 >/dev/null; }
+  local missing=()
+  command -v ip >/dev/null 2>&1 || missing+=(iproute2)
+  command -v openssl >/dev/null 2>&1 || missing+=(openssl)
+  command -v systemd-analyze >/dev/null 2>&1 || missing+=(systemd)
+  if [ "${#missing[@]}" -gt 0 ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    log "installing ${missing[*]} (Debian)"
+    apt-get install -y -qq "${missing[@]}" >/dev/null || { apt-get update -qq && apt-get install -y -qq "${missing[@]}" >/dev/null; }
   fi
 }
 

@@ -27,7 +27,7 @@
 //! Loading checks everything it can before any component starts and reports every problem with
 //! its location (`file:line:col`).
 
-use std::collections::{BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -43,6 +43,9 @@ use crate::core::msg::validate_id;
 use crate::sinks::SinkConfig;
 use crate::sources::SourceConfig;
 use crate::stages::StageConfig;
+
+mod hosts;
+pub use hosts::HostConfig;
 
 /// Where a component is: a source reads nothing, a stage transforms one input, a sink writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -141,6 +144,8 @@ pub struct Pipeline {
     pub site: String,
     pub bus: BusConfig,
     pub components: Vec<Entry>,
+    /// The placement over edge machines (`[hosts.<name>]`), empty when there is none.
+    pub hosts: BTreeMap<String, HostConfig>,
 }
 
 #[derive(Deserialize)]
@@ -155,6 +160,8 @@ struct RawPipeline {
     stages: Vec<Spanned<toml::Table>>,
     #[serde(default)]
     sinks: Vec<Spanned<toml::Table>>,
+    #[serde(default)]
+    hosts: Option<Spanned<toml::Table>>,
 }
 
 /// A `--set` override: `ID.KEY=VALUE`, `bus.KEY=VALUE` or `site=VALUE`.
@@ -267,18 +274,57 @@ impl Pipeline {
             }
         }
         problems.extend(check_wiring(path, &components));
+        let mut bus = bus;
+        if let Some(dir) = &bus.certs {
+            bus.certs = Some(base_dir.join(dir));
+        }
+        let hosts = parse_hosts(raw.hosts.take(), &mut components, &at, &mut problems);
         let p = Pipeline {
             path: path.to_path_buf(),
             base_dir,
             site,
             bus,
             components,
+            hosts,
         };
         problems.extend(p.check_links());
         if !problems.is_empty() {
             return Err(PipelineError::Invalid(problems));
         }
         Ok(p)
+    }
+
+    /// The bus of host `name`'s processes (`[hosts.<name>]`), connected to `router` instead of
+    /// the host's own router endpoints when it is not empty.
+    pub fn host_bus(&self, name: &str, router: &[String]) -> Result<BusConfig, PipelineError> {
+        let h = self.hosts.get(name).ok_or_else(|| {
+            let known: Vec<&String> = self.hosts.keys().collect();
+            PipelineError::Invalid(vec![Problem {
+                location: Location {
+                    file: self.path.clone(),
+                    line: 1,
+                    col: 1,
+                },
+                message: format!("no [hosts.{name}] (hosts: {known:?})"),
+            }])
+        })?;
+        let bus = hosts::bus_of(&self.bus, name, h, router);
+        let problems: Vec<Problem> = bus
+            .problems()
+            .into_iter()
+            .map(|m| Problem {
+                location: Location {
+                    file: self.path.clone(),
+                    line: 1,
+                    col: 1,
+                },
+                message: format!("[hosts.{name}] bus: {m}"),
+            })
+            .collect();
+        if !problems.is_empty() {
+            return Err(PipelineError::Invalid(problems));
+        }
+        Ok(bus)
     }
 
     pub fn entry(&self, id: &str) -> Option<&Entry> {
@@ -508,6 +554,53 @@ fn apply_overrides(
         }
     }
     Ok(())
+}
+
+/// The `[hosts]` sections: typed, checked, and each component's `host` set from them.
+fn parse_hosts(
+    raw: Option<Spanned<toml::Table>>,
+    components: &mut [Entry],
+    at: &dyn Fn(std::ops::Range<usize>) -> Location,
+    problems: &mut Vec<Problem>,
+) -> BTreeMap<String, HostConfig> {
+    let Some(raw) = raw else {
+        return BTreeMap::new();
+    };
+    let loc = at(raw.span());
+    let hosts: BTreeMap<String, HostConfig> = match toml::Value::Table(raw.into_inner()).try_into()
+    {
+        Ok(h) => h,
+        Err(e) => {
+            problems.push(Problem {
+                location: loc,
+                message: format!("[hosts]: {}", e.message()),
+            });
+            return BTreeMap::new();
+        }
+    };
+    let ids: Vec<&str> = components.iter().map(|e| e.id.as_str()).collect();
+    problems.extend(hosts::problems(&hosts, &ids).into_iter().map(|m| Problem {
+        location: loc.clone(),
+        message: m,
+    }));
+    let host_of = hosts::host_of(&hosts);
+    for e in components.iter_mut() {
+        let Some(h) = host_of.get(&e.id) else {
+            continue;
+        };
+        match &e.host {
+            Some(own) if own != h => problems.push(Problem {
+                location: e.location.clone(),
+                message: format!(
+                    "{} {:?}: host = {own:?}, but [hosts.{h}] runs it",
+                    e.role.section(),
+                    e.id
+                ),
+            }),
+            _ => e.host = Some(h.clone()),
+        }
+    }
+    hosts
 }
 
 fn take_str(t: &mut toml::Table, key: &str, errs: &mut Vec<String>) -> Option<String> {

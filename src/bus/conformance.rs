@@ -31,9 +31,13 @@ pub struct Outcome {
 
 /// Runs every check against `backend`.
 pub fn run(backend: &dyn Backend) -> Vec<Outcome> {
-    let checks: [(&'static str, Check); 5] = [
+    let checks: [(&'static str, Check); 6] = [
         ("order per producer", order_per_producer),
         ("back-pressure without loss", backpressure_without_loss),
+        (
+            "a stopped consumer holds its producer",
+            stopped_consumer_holds_producer,
+        ),
         ("end of stream after all data", end_after_all_data),
         ("receipts", receipts),
         ("a missing consumer is named", missing_consumer_named),
@@ -126,7 +130,7 @@ fn order_per_producer(b: &dyn Backend) -> Result<(), String> {
     let l = link(b, "conf-order", 4096)?;
     let mut p = l
         .producer
-        .publisher(&Topic::Window)
+        .output(&Topic::Window, "src", &ids(&["sink"]))
         .map_err(|e| e.to_string())?;
     let vehicles = ["a", "b", "c"];
     for seq in 0..300 {
@@ -158,7 +162,7 @@ fn backpressure_without_loss(b: &dyn Backend) -> Result<(), String> {
     let l = link(b, "conf-pressure", 2)?;
     let mut p = l
         .producer
-        .publisher(&Topic::Window)
+        .output(&Topic::Window, "src", &ids(&["sink"]))
         .map_err(|e| e.to_string())?;
     let n = 2000u64;
     let sent = std::thread::scope(|s| {
@@ -185,11 +189,61 @@ fn backpressure_without_loss(b: &dyn Backend) -> Result<(), String> {
     Ok(())
 }
 
+/// A consumer that reads nothing must stop its producer long before everything is sent (no
+/// unbounded buffer anywhere between them), and then get all of it in order.
+fn stopped_consumer_holds_producer(b: &dyn Backend) -> Result<(), String> {
+    let l = link(b, "conf-hold", 2)?;
+    let mut p = l
+        .producer
+        .output(&Topic::Window, "src", &ids(&["sink"]))
+        .map_err(|e| e.to_string())?;
+    let n = 5000u64;
+    let (progress_tx, progress) = flume::unbounded::<u64>();
+    std::thread::scope(|s| {
+        let producer = s.spawn(move || -> Result<(), String> {
+            for seq in 0..n {
+                publish(p.as_mut(), "a", seq)?;
+                let _ = progress_tx.send(seq + 1);
+            }
+            p.end("src").map_err(|e| e.to_string())
+        });
+        // The producer goes quiet when it waits; a second without progress is the sign.
+        let mut sent = 0;
+        while let Ok(k) = progress.recv_timeout(Duration::from_secs(1)) {
+            sent = k;
+            if sent == n {
+                break;
+            }
+        }
+        let held = if sent == n {
+            Err(format!(
+                "the producer sent all {n} messages to a consumer that read none"
+            ))
+        } else {
+            Ok(())
+        };
+        let got = read_to_end(&l.rx);
+        let joined = producer
+            .join()
+            .unwrap_or_else(|_| Err("producer panicked".into()));
+        held?;
+        joined?;
+        let (data, _) = got?;
+        if data.len() as u64 != n || data.iter().enumerate().any(|(i, (_, s))| *s != i as u64) {
+            return Err(format!(
+                "{} of {n} messages arrived, or out of order, after the hold",
+                data.len()
+            ));
+        }
+        Ok(())
+    })
+}
+
 fn end_after_all_data(b: &dyn Backend) -> Result<(), String> {
     let l = link(b, "conf-end", 4096)?;
     let mut p = l
         .producer
-        .publisher(&Topic::Window)
+        .output(&Topic::Window, "src", &ids(&["sink"]))
         .map_err(|e| e.to_string())?;
     for seq in 0..500 {
         publish(p.as_mut(), "a", seq)?;
@@ -216,7 +270,10 @@ fn receipts(b: &dyn Backend) -> Result<(), String> {
         .producer
         .receipts("src", ids(&["ghost", "sink"]))
         .map_err(e)?;
-    let mut p = l.producer.publisher(&Topic::Window).map_err(e)?;
+    let mut p = l
+        .producer
+        .output(&Topic::Window, "src", &ids(&["sink"]))
+        .map_err(e)?;
     publish(p.as_mut(), "a", 0)?;
     p.end("src").map_err(e)?;
     read_to_end(&l.rx)?;
@@ -314,6 +371,19 @@ impl Bus for Wrapped {
     fn publisher(&self, topic: &Topic) -> Result<Box<dyn Publish>, BusError> {
         Ok(Box::new(Faulty {
             inner: self.inner.publisher(topic)?,
+            lossy: self.lossy,
+            count: 0,
+            held: None,
+        }))
+    }
+    fn output(
+        &self,
+        topic: &Topic,
+        producer: &str,
+        consumers: &BTreeSet<String>,
+    ) -> Result<Box<dyn Publish>, BusError> {
+        Ok(Box::new(Faulty {
+            inner: self.inner.output(topic, producer, consumers)?,
             lossy: self.lossy,
             count: 0,
             held: None,

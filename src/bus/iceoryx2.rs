@@ -575,6 +575,7 @@ impl Subscription {
                     input: self.input,
                     vehicle,
                     payload: Payload::Value(Box::new(msg)),
+                    arrived: std::time::Instant::now(),
                 })
             }
             kind::PROBE => {
@@ -906,6 +907,8 @@ mod tests {
             running_s: 0.0,
             ended: false,
             at_ns: 0,
+            host: None,
+            lag_s: 0.0,
         }
     }
 

@@ -279,6 +279,7 @@ impl Publish for MemoryPublisher {
                 input,
                 vehicle: vehicle.to_string(),
                 payload: Payload::Value(Box::new(msg.to_owned())),
+                arrived: std::time::Instant::now(),
             });
         }
         Ok(())

@@ -25,6 +25,7 @@
 //! producers vanish simply waits, and `SIGTERM` ends it cleanly.
 
 pub mod conformance;
+pub mod credit;
 pub mod iceoryx2;
 pub mod memory;
 pub mod routed;
@@ -81,6 +82,16 @@ pub struct BusConfig {
     /// Limits of the iceoryx2 services (`[bus.iceoryx2]`).
     #[serde(default)]
     pub iceoryx2: shm_config::ShmConfig,
+    /// A directory as `ops/zenoh/make-certs` writes it (relative to the pipeline file). With
+    /// it, zenoh links are TLS checked against `ca.pem`; this process shows the router
+    /// `<identity>.pem`/`.key` (mutual TLS) when it has them, and logs in as `<identity>`
+    /// with the password in `<identity>.password`.
+    #[serde(default)]
+    pub certs: Option<std::path::PathBuf>,
+    /// Who this process is to the router: its certificate's common name and user name.
+    /// Default: the name of the host it runs (`[hosts.<name>]`).
+    #[serde(default)]
+    pub identity: Option<String>,
 }
 
 /// The transport of a link.
@@ -135,6 +146,8 @@ impl Default for BusConfig {
             local: Transport::Zenoh,
             links: BTreeMap::new(),
             iceoryx2: shm_config::ShmConfig::default(),
+            certs: None,
+            identity: None,
         }
     }
 }
@@ -143,13 +156,27 @@ impl BusConfig {
     /// Problems with the values, each as one message.
     pub fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
-        for ep in self.listen.iter().chain(&self.connect) {
+        for ep in &self.listen {
             if !ep.starts_with("tcp/") {
                 out.push(format!(
-                    "endpoint {ep:?}: only tcp/<host>:<port> is built in"
+                    "listen endpoint {ep:?}: a touchdown process listens on tcp/<host>:<port> only (TLS belongs on the router)"
                 ));
             }
         }
+        for ep in &self.connect {
+            if ep.starts_with("tls/") {
+                if self.certs.is_none() {
+                    out.push(format!(
+                        "endpoint {ep:?}: tls/ needs certs = \"<dir of ops/zenoh/make-certs>\""
+                    ));
+                }
+            } else if !ep.starts_with("tcp/") {
+                out.push(format!(
+                    "endpoint {ep:?}: only tcp/<host>:<port> and tls/<host>:<port> are built in"
+                ));
+            }
+        }
+
         if self.mode == Mode::Client && self.connect.is_empty() {
             out.push("mode = \"client\" needs at least one connect endpoint".into());
         }
@@ -233,6 +260,8 @@ pub enum Delivery {
         input: usize,
         vehicle: String,
         payload: Payload,
+        /// When it reached this process: how long it then waits is the consumer's lag.
+        arrived: std::time::Instant,
     },
     /// `producer` has ended on input `input`: everything it sent is queued before this.
     End { input: usize, producer: String },
@@ -258,8 +287,21 @@ pub trait Bus: Send + Sync {
         queue: flume::Sender<Delivery>,
     ) -> Result<Declared, BusError>;
 
-    /// A publisher of `topic`.
+    /// A publisher of `topic`, waited for by nobody (tests, tools, applications' feeds).
     fn publisher(&self, topic: &Topic) -> Result<Box<dyn Publish>, BusError>;
+
+    /// Component `producer`'s publisher of `topic`, whose messages every one of `consumers`
+    /// must take: the producer waits while one of them is behind (the back-pressure). Backends
+    /// whose subscriptions make the producer wait by themselves use [`Bus::publisher`].
+    fn output(
+        &self,
+        topic: &Topic,
+        producer: &str,
+        consumers: &BTreeSet<String>,
+    ) -> Result<Box<dyn Publish>, BusError> {
+        let _ = (producer, consumers);
+        self.publisher(topic)
+    }
 
     /// Declares `component` alive while the returned value lives.
     fn announce(&self, component: &str) -> Result<Declared, BusError>;

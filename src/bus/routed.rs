@@ -92,6 +92,15 @@ impl Bus for RoutedBus {
         self.of(topic).publisher(topic)
     }
 
+    fn output(
+        &self,
+        topic: &Topic,
+        producer: &str,
+        consumers: &BTreeSet<String>,
+    ) -> Result<Box<dyn Publish>, BusError> {
+        self.of(topic).output(topic, producer, consumers)
+    }
+
     /// Alive on both: its producers may reach it over either, and monitors watch zenoh.
     fn announce(&self, component: &str) -> Result<Declared, BusError> {
         let z = self.zenoh.announce(component)?;

@@ -10,6 +10,7 @@
 //! | a start-up probe of one producer | `touchdown/<site>/<topic>` (the root, encoding `touchdown.probe.v1`) |
 //! | a consumer's answer to it | `touchdown/<site>/ready/<producer>/<consumer>` |
 //! | a consumer's receipt of a producer's end of stream | `touchdown/<site>/done/<producer>/<consumer>` |
+//! | a consumer's credit for more of a producer's messages | `touchdown/<site>/credit/<producer>/<consumer>` |
 //!
 //! `<topic>` is `position`, `window`, `prediction/<model>` or `score`. Keeping end-of-stream on the
 //! topic's root means one subscription, and so one ordered queue, carries both the data and
@@ -99,6 +100,16 @@ pub fn done_key(site: &str, producer: &str, consumer: &str) -> String {
 /// Key expression matching every confirmation of `producer`'s end of stream.
 pub fn done_all(site: &str, producer: &str) -> String {
     format!("{PREFIX}/{site}/done/{producer}/*")
+}
+
+/// Key a consumer grants `producer` credit on: how many of its messages it has taken so far.
+pub fn credit_key(site: &str, producer: &str, consumer: &str) -> String {
+    format!("{PREFIX}/{site}/credit/{producer}/{consumer}")
+}
+
+/// Key expression matching every consumer's credit for `producer`.
+pub fn credit_all(site: &str, producer: &str) -> String {
+    format!("{PREFIX}/{site}/credit/{producer}/*")
 }
 
 /// Where every answer to `producer`'s probes goes, as one channel (shared-memory backend).

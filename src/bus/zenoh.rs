@@ -1,12 +1,15 @@
 //! zenoh backend: one session per process; JSON with the schema id in each sample's encoding
 //! (`application/json;<schema id>`, the documented wire format of `schemas/wire/`).
 //!
-//! Publications are reliable with blocking congestion control, and a subscription's callback
-//! blocks while its component's queue is full: a slow consumer slows its producers down instead
-//! of losing messages. Inside one process zenoh delivers to local subscribers directly; between
-//! processes it uses TCP.
+//! Publications are reliable with blocking congestion control. A subscription's callback never
+//! blocks zenoh (it runs on the link's receive task, and a client has one link: see
+//! [`super::credit`]); a forwarding thread moves deliveries into the component's queue and
+//! grants the producers credit as it does, so a slow consumer slows its producers down instead
+//! of losing messages, through a router as between peers. Inside one process zenoh delivers to
+//! local subscribers directly; between processes it uses TCP (or TLS).
 
 use std::collections::{BTreeSet, HashMap};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use zenoh::Wait;
@@ -17,6 +20,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Config, Session};
 
+use super::credit::{Credit, Gate, Taken};
 use super::{
     Bus, BusConfig, BusError, Declared, Delivery, Mode, Payload, Publish, Receipts, Topic,
     schema_of, topic,
@@ -27,6 +31,8 @@ use crate::core::msg::{EndOfStream, Message, Outgoing, Probe};
 pub struct ZenohBus {
     session: Session,
     site: String,
+    /// Messages a producer may have outstanding per consumer (`[bus] queue`).
+    window: usize,
 }
 
 impl ZenohBus {
@@ -49,12 +55,16 @@ impl ZenohBus {
             "scouting/multicast/enabled",
             cfg.multicast_scouting.to_string(),
         )?;
+        if let Some(dir) = &cfg.certs {
+            secure(&mut c, dir, cfg.identity.as_deref())?;
+        }
         let session = zenoh::open(c)
             .wait()
             .map_err(|e| BusError::Open(e.to_string()))?;
         Ok(Self {
             session,
             site: site.to_string(),
+            window: cfg.queue,
         })
     }
 
@@ -62,6 +72,60 @@ impl ZenohBus {
     pub fn session(&self) -> &Session {
         &self.session
     }
+}
+
+/// TLS against `dir/ca.pem`, mutual when `dir/<identity>.pem` exists, and the user
+/// `identity` with the password of `dir/<identity>.password` (zenoh's `transport/link/tls` and
+/// `transport/auth/usrpwd`; the files are what `ops/zenoh/make-certs` writes).
+fn secure(c: &mut Config, dir: &std::path::Path, identity: Option<&str>) -> Result<(), BusError> {
+    let Some(id) = identity else {
+        return Err(BusError::Open(format!(
+            "certs = {} but no identity: set bus.identity, or run a host's share (--host)",
+            dir.display()
+        )));
+    };
+    let file = |name: String| dir.join(name);
+    let must_exist = |p: &std::path::Path| {
+        if p.is_file() {
+            Ok(())
+        } else {
+            Err(BusError::Open(format!(
+                "{} is missing (make it with ops/zenoh/make-certs)",
+                p.display()
+            )))
+        }
+    };
+    let quoted = |p: &std::path::Path| json_string(&p.display().to_string());
+    let set = |c: &mut Config, k: &str, v: String| {
+        c.insert_json5(k, &v)
+            .map_err(|e| BusError::Open(format!("config {k} = {v}: {e}")))
+    };
+    let ca = file("ca.pem".into());
+    must_exist(&ca)?;
+    set(c, "transport/link/tls/root_ca_certificate", quoted(&ca))?;
+    let (cert, key) = (file(format!("{id}.pem")), file(format!("{id}.key")));
+    if cert.is_file() {
+        must_exist(&key)?;
+        set(c, "transport/link/tls/enable_mtls", "true".into())?;
+        set(c, "transport/link/tls/connect_certificate", quoted(&cert))?;
+        set(c, "transport/link/tls/connect_private_key", quoted(&key))?;
+    }
+    let pw = file(format!("{id}.password"));
+    must_exist(&pw)?;
+    let password = std::fs::read_to_string(&pw)
+        .map_err(|e| BusError::Open(format!("{}: {e}", pw.display())))?;
+    set(c, "transport/auth/usrpwd/user", json_string(id))?;
+    // Not through `set`: its error would print the password.
+    c.insert_json5(
+        "transport/auth/usrpwd/password",
+        &json_string(password.trim()),
+    )
+    .map_err(|e| BusError::Open(format!("the password of {}: {e}", pw.display())))?;
+    Ok(())
+}
+
+fn json_string(s: &str) -> String {
+    serde_json::to_string(s).unwrap_or_else(|_| "\"\"".into())
 }
 
 /// A zenoh router from a standard zenoh JSON5 config file (what `zenohd -c FILE` loads), in
@@ -141,12 +205,28 @@ impl Bus for ZenohBus {
         let key = topic.subscription(&self.site);
         let probe = encoding_of::<Probe>();
         let eos = encoding_of::<EndOfStream>();
-        let (answer, site, consumer, topic) = (
+        let (answer, site, consumer_id, topic) = (
             self.session.clone(),
             self.site.clone(),
             consumer.to_string(),
             topic.clone(),
         );
+        // Never block zenoh's link task: the callback only decodes and hands over.
+        let (handover, pending) = flume::unbounded::<Handed>();
+        let forward = Forward {
+            session: self.session.clone(),
+            site: self.site.clone(),
+            consumer: consumer.to_string(),
+            taken: Taken::new(rand_instance(), self.window),
+        };
+        std::thread::Builder::new()
+            .name(format!("zenoh-in-{consumer}"))
+            .spawn(move || forward.run(pending, queue))
+            .map_err(|e| BusError::Declare {
+                what: "forwarding thread",
+                key: key.clone(),
+                why: e.to_string(),
+            })?;
         let sub = self
             .session
             .declare_subscriber(key.clone())
@@ -158,7 +238,7 @@ impl Bus for ZenohBus {
                 if *sample.encoding() == probe {
                     match Probe::decode(&bytes) {
                         Ok(p) => {
-                            let key = topic::ready_key(&site, &p.probe_from, &consumer);
+                            let key = topic::ready_key(&site, &p.probe_from, &consumer_id);
                             // A lost answer is answered again at the producer's next probe.
                             if let Err(e) = answer.put(key, Vec::<u8>::new()).wait() {
                                 tracing::debug!(error = %e, "probe answer not sent");
@@ -169,33 +249,33 @@ impl Bus for ZenohBus {
                     return;
                 }
                 if let Some(vehicle) = topic.vehicle_of(&site, sample.key_expr().as_str()) {
+                    // Applications' samples carry no producer: they are never counted.
+                    let producer = sample
+                        .attachment()
+                        .and_then(|a| String::from_utf8(a.to_bytes().into_owned()).ok());
                     // A send fails only once the component has stopped reading; nothing to do then.
-                    let _ = queue.send(Delivery::Data {
-                        input,
-                        vehicle: vehicle.to_string(),
-                        payload: Payload::Json(bytes.into_owned()),
+                    let _ = handover.send(Handed::Data {
+                        delivery: Delivery::Data {
+                            input,
+                            vehicle: vehicle.to_string(),
+                            payload: Payload::Json(bytes.into_owned()),
+                            arrived: Instant::now(),
+                        },
+                        producer,
                     });
                     return;
                 }
                 // The topic's root: an end of stream (samples of one producer arrive in order, so
-                // everything it sent before is queued too), then its receipt.
-                let end = match EndOfStream::decode(&bytes) {
-                    Ok(end) if *sample.encoding() == eos => end,
+                // everything it sent before is handed over too).
+                match EndOfStream::decode(&bytes) {
+                    Ok(end) if *sample.encoding() == eos => {
+                        let _ = handover.send(Handed::End {
+                            input,
+                            producer: end.producer,
+                        });
+                    }
                     Ok(_) | Err(_) => {
                         tracing::warn!(key = %sample.key_expr(), encoding = %sample.encoding(), "malformed end of stream, ignored");
-                        return;
-                    }
-                };
-                let queued = queue
-                    .send(Delivery::End {
-                        input,
-                        producer: end.producer.clone(),
-                    })
-                    .is_ok();
-                if queued {
-                    let key = topic::done_key(&site, &end.producer, &consumer);
-                    if let Err(e) = answer.put(key, Vec::<u8>::new()).wait() {
-                        tracing::warn!(error = %e, "end of stream receipt not sent");
                     }
                 }
             })
@@ -208,6 +288,68 @@ impl Bus for ZenohBus {
         Ok(Box::new(sub))
     }
 
+    fn output(
+        &self,
+        topic: &Topic,
+        producer: &str,
+        consumers: &BTreeSet<String>,
+    ) -> Result<Box<dyn Publish>, BusError> {
+        let gate = Arc::new(Gate::new(consumers, self.window));
+        let mut declared: Vec<Declared> = Vec::new();
+        if !consumers.is_empty() {
+            let g = gate.clone();
+            let key = topic::credit_all(&self.site, producer);
+            let credits = self
+                .session
+                .declare_subscriber(key.clone())
+                .callback(move |sample| {
+                    let consumer = component_of(&sample).unwrap_or_default().to_string();
+                    match Credit::decode(&sample.payload().to_bytes()) {
+                        Some(c) => g.credit(&consumer, c),
+                        None => {
+                            tracing::warn!(key = %sample.key_expr(), "malformed credit, ignored")
+                        }
+                    }
+                })
+                .wait()
+                .map_err(|e| BusError::Declare {
+                    what: "credit subscriber",
+                    key,
+                    why: e.to_string(),
+                })?;
+            declared.push(Box::new(credits));
+            let g = gate.clone();
+            let key = topic::health_all(&self.site);
+            let alive = self
+                .session
+                .liveliness()
+                .declare_subscriber(key.clone())
+                .history(true)
+                .callback(move |sample| {
+                    if let Some(c) = component_of(&sample) {
+                        g.alive(c, sample.kind() == SampleKind::Put);
+                    }
+                })
+                .wait()
+                .map_err(|e| BusError::Declare {
+                    what: "liveliness subscriber",
+                    key,
+                    why: e.to_string(),
+                })?;
+            declared.push(Box::new(alive));
+        }
+        Ok(Box::new(Output {
+            session: self.session.clone(),
+            site: self.site.clone(),
+            topic: topic.clone(),
+            encoding: encoding(schema_of(topic)),
+            publishers: HashMap::new(),
+            producer: Some(producer.to_string()),
+            gate: (!consumers.is_empty()).then_some(gate),
+            _declared: declared,
+        }))
+    }
+
     fn publisher(&self, topic: &Topic) -> Result<Box<dyn Publish>, BusError> {
         Ok(Box::new(Output {
             session: self.session.clone(),
@@ -215,6 +357,9 @@ impl Bus for ZenohBus {
             topic: topic.clone(),
             encoding: encoding(schema_of(topic)),
             publishers: HashMap::new(),
+            producer: None,
+            gate: None,
+            _declared: Vec::new(),
         }))
     }
 
@@ -362,6 +507,81 @@ impl Bus for ZenohBus {
     }
 }
 
+/// What a subscription's callback hands to its forwarding thread.
+enum Handed {
+    Data {
+        delivery: Delivery,
+        /// The producer named in the sample's attachment, which is granted credit for it.
+        producer: Option<String>,
+    },
+    End {
+        input: usize,
+        producer: String,
+    },
+}
+
+/// A subscription's forwarding thread: moves deliveries into the component's bounded queue
+/// (waiting there: the back-pressure), grants their producers credit, and confirms each end of
+/// stream once it is queued.
+struct Forward {
+    session: Session,
+    site: String,
+    consumer: String,
+    taken: Taken,
+}
+
+impl Forward {
+    fn run(mut self, pending: flume::Receiver<Handed>, queue: flume::Sender<Delivery>) {
+        for handed in pending {
+            match handed {
+                Handed::Data { delivery, producer } => {
+                    if queue.send(delivery).is_err() {
+                        return;
+                    }
+                    if let Some(p) = producer
+                        && let Some(credit) = self.taken.take(&p)
+                    {
+                        let key = topic::credit_key(&self.site, &p, &self.consumer);
+                        // Blocking and reliable: a lost credit could leave a producer waiting.
+                        if let Err(e) = self
+                            .session
+                            .put(key, credit.encode())
+                            .congestion_control(CongestionControl::Block)
+                            .wait()
+                        {
+                            tracing::warn!(error = %e, producer = %p, "credit not sent");
+                        }
+                    }
+                }
+                Handed::End { input, producer } => {
+                    let key = topic::done_key(&self.site, &producer, &self.consumer);
+                    if queue.send(Delivery::End { input, producer }).is_err() {
+                        return;
+                    }
+                    if let Err(e) = self.session.put(key, Vec::<u8>::new()).wait() {
+                        tracing::warn!(error = %e, "end of stream receipt not sent");
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A new number for each subscription, so its producers tell a restarted consumer's credit
+/// from the previous one's.
+fn rand_instance() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or_default(),
+    );
+    h.write_u32(std::process::id());
+    h.finish()
+}
+
 /// A component's output: publishes messages of one topic, one key per vehicle.
 struct Output {
     session: Session,
@@ -369,6 +589,11 @@ struct Output {
     topic: Topic,
     encoding: Encoding,
     publishers: HashMap<String, Publisher<'static>>,
+    /// The producer its samples name (in the attachment), for its consumers' credit.
+    producer: Option<String>,
+    /// Its consumers' credit; `None` when nobody is waited for.
+    gate: Option<Arc<Gate>>,
+    _declared: Vec<Declared>,
 }
 
 /// Keep at most this many per-vehicle publishers declared; beyond it, the cache is cleared.
@@ -398,8 +623,16 @@ impl Publish for Output {
                 })?;
             self.publishers.insert(vehicle.to_string(), p);
         }
+        if let (Some(gate), Some(producer)) = (&self.gate, &self.producer) {
+            gate.acquire(producer);
+        }
         let p = &self.publishers[vehicle];
-        p.put(msg.encode()).wait().map_err(|e| BusError::Put {
+        let put = p.put(msg.encode());
+        let put = match &self.producer {
+            Some(producer) => put.attachment(producer.as_bytes().to_vec()),
+            None => put,
+        };
+        put.wait().map_err(|e| BusError::Put {
             key: p.key_expr().to_string(),
             why: e.to_string(),
         })

@@ -35,13 +35,21 @@ pub struct PipelineArgs {
     /// Connect to this zenoh endpoint (repeatable), added to the file's bus.connect.
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
+    /// The router a placed host's processes connect to, instead of its `[hosts.<name>] router`
+    /// (repeatable), e.g. tls/10.0.0.1:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub router: Vec<String>,
 }
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Run every component of a pipeline in this process.
+    /// Run every component of a pipeline in this process, or one host's share of it.
     Run {
         pipeline: PathBuf,
+        /// Only the components of this host (`[hosts.<name>]`), with its bus: a client of its
+        /// router, as the host.
+        #[arg(long)]
+        host: Option<String>,
         #[command(flatten)]
         args: PipelineArgs,
         /// Also write the components' counters as JSON to this file.
@@ -119,9 +127,16 @@ pub struct WatchArgs {
     /// zenoh endpoints to connect to (instead of the pipeline's listen endpoints).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
-    /// Connect as a zenoh client (to a router) instead of a peer.
+    /// Connect as a zenoh client (to a router) instead of a peer (implied by a pipeline whose
+    /// processes are clients).
     #[arg(long)]
     pub client: bool,
+    /// Certificates and passwords (`ops/zenoh/make-certs`' directory), instead of the pipeline's `bus.certs`.
+    #[arg(long, value_name = "DIR")]
+    pub certs: Option<PathBuf>,
+    /// Whose certificate and password to use: a host's name, or an application's user.
+    #[arg(long = "as", value_name = "NAME")]
+    pub identity: Option<String>,
     /// Print one snapshot after `--wait` seconds and exit.
     #[arg(long)]
     pub once: bool,
@@ -312,6 +327,14 @@ pub enum BenchCommand {
         /// iceoryx2 subscriber buffer (and the stage's queue), samples.
         #[arg(long, default_value_t = 64)]
         buffer: usize,
+        /// The links to measure, in order; each is compared with the one before it.
+        #[arg(
+            long,
+            value_enum,
+            value_delimiter = ',',
+            default_value = "iceoryx2,zenoh,zenoh-router,zenoh-router-tls"
+        )]
+        links: Vec<touchdown::offline::bench_bus::Link>,
         /// Where the generated pipelines and the stage's logs go.
         #[arg(long, default_value = "out/bench-bus")]
         out: PathBuf,

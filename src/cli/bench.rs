@@ -24,9 +24,19 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             idle,
             flood,
             buffer,
+            links,
             out,
             json,
-        } => bench_bus(vehicles, seconds, idle, flood, buffer, out, json.as_deref()),
+        } => bench_bus(
+            vehicles,
+            seconds,
+            idle,
+            flood,
+            buffer,
+            links,
+            out,
+            json.as_deref(),
+        ),
         BenchCommand::Mavlink {
             rates,
             seconds,
@@ -63,6 +73,7 @@ fn bench_bus(
     idle: f64,
     flood: u64,
     buffer: usize,
+    links: Vec<touchdown::offline::bench_bus::Link>,
     out: std::path::PathBuf,
     json: Option<&Path>,
 ) -> Result<()> {
@@ -75,15 +86,16 @@ fn bench_bus(
         idle_seconds: idle,
         flood,
         buffer,
+        links: links.clone(),
     };
     let rows = run(&b)?;
     println!(
         "window -> cv stage (its own process) -> prediction, one host; latency = receive time - window created_ns; {seconds} s a load, idle {idle} s, flood {flood} windows, buffer {buffer}\n"
     );
     println!(
-        "| transport | phase | windows/s target | sent | received | achieved /s | median µs | p99 µs | max µs | stage CPU (cores) | client CPU (cores) |"
+        "| link | phase | windows/s target | sent | received | achieved /s | median µs | p99 µs | max µs | stage CPU (cores) | client CPU (cores) | router CPU (cores) |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let num = |v: f64, d: usize| {
         if v.is_finite() {
             format!("{v:.d$}")
@@ -93,7 +105,7 @@ fn bench_bus(
     };
     for r in &rows {
         println!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.4} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.4} | {} | {} |",
             r.transport,
             r.phase,
             if r.target_hz.is_finite() {
@@ -109,6 +121,7 @@ fn bench_bus(
             num(r.max_us, 0),
             r.stage_cpu,
             num(r.client_cpu, 3),
+            num(r.router_cpu, 3),
         );
     }
     let by = |t: &str, phase: &str| {
@@ -116,19 +129,26 @@ fn bench_bus(
             .find(|r| r.transport == t && r.phase == phase)
             .cloned()
     };
-    println!("\nzenoh / iceoryx2, same phase:\n");
-    println!("| phase | median latency | p99 latency | achieved rate | stage CPU |");
-    println!("|---|---|---|---|---|");
-    for r in rows.iter().filter(|r| r.transport == "iceoryx2") {
-        if let Some(z) = by("zenoh", &r.phase) {
-            println!(
-                "| {} | {} | {} | {} | {} |",
-                r.phase,
-                num(z.median_us / r.median_us, 1),
-                num(z.p99_us / r.p99_us, 1),
-                num(z.achieved_hz / r.achieved_hz, 2),
-                num(z.stage_cpu / r.stage_cpu, 2),
-            );
+    // Each link against the one before it in the list (zenoh / iceoryx2, router / peer, TLS / TCP).
+    for pair in links.windows(2) {
+        let (base, other) = (pair[0].name(), pair[1].name());
+        println!("\n{other} / {base}, same phase:\n");
+        println!(
+            "| phase | median latency | p99 latency | achieved rate | stage CPU | client CPU |"
+        );
+        println!("|---|---|---|---|---|---|");
+        for r in rows.iter().filter(|r| r.transport == base) {
+            if let Some(z) = by(other, &r.phase) {
+                println!(
+                    "| {} | {} | {} | {} | {} | {} |",
+                    r.phase,
+                    num(z.median_us / r.median_us, 2),
+                    num(z.p99_us / r.p99_us, 2),
+                    num(z.achieved_hz / r.achieved_hz, 2),
+                    num(z.stage_cpu / r.stage_cpu, 2),
+                    num(z.client_cpu / r.client_cpu, 2),
+                );
+            }
         }
     }
     if let Some(path) = json {

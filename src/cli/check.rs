@@ -10,7 +10,15 @@ use super::args::{PipelineArgs, load};
 
 pub fn execute(pipeline: &Path, args: &PipelineArgs) -> Result<()> {
     let p = load(pipeline, args)?;
-    let problems = p.build_problems();
+    let mut problems = p.build_problems();
+    // Every host's bus as its processes will open it (router endpoints, TLS needs certs).
+    for name in p.hosts.keys() {
+        if let Err(touchdown::pipeline::PipelineError::Invalid(mut more)) =
+            p.host_bus(name, &args.router)
+        {
+            problems.append(&mut more);
+        }
+    }
     if !problems.is_empty() {
         let lines: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
         bail!(
@@ -35,6 +43,17 @@ pub fn execute(pipeline: &Path, args: &PipelineArgs) -> Result<()> {
             e.type_name,
             ins.join(", "),
             out
+        );
+    }
+    for (name, h) in &p.hosts {
+        println!(
+            "  host {name}: {} -> router {}",
+            h.components.join(", "),
+            if args.router.is_empty() {
+                h.router.join(", ")
+            } else {
+                args.router.join(", ")
+            }
         );
     }
     Ok(())

@@ -23,15 +23,22 @@ pub fn execute(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run {
             pipeline,
+            host,
             args,
             summary_json,
-        } => run::execute(&pipeline, &args, None, summary_json.as_deref()),
+        } => run::execute(
+            &pipeline,
+            &args,
+            None,
+            host.as_deref(),
+            summary_json.as_deref(),
+        ),
         Command::Stage {
             id,
             pipeline,
             args,
             summary_json,
-        } => run::execute(&pipeline, &args, Some(&id), summary_json.as_deref()),
+        } => run::execute(&pipeline, &args, Some(&id), None, summary_json.as_deref()),
         Command::Check { pipeline, args } => check::execute(&pipeline, &args),
         Command::Report {
             dir,

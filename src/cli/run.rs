@@ -12,10 +12,28 @@ pub fn execute(
     pipeline: &Path,
     args: &PipelineArgs,
     only: Option<&str>,
+    host: Option<&str>,
     summary_json: Option<&Path>,
 ) -> Result<()> {
-    let p = load(pipeline, args)?;
-    let reports = touchdown::runtime::run(&p, only)?;
+    let mut p = load(pipeline, args)?;
+    // A placed component runs with its host's bus (client of the host's router, as the host).
+    let placed = only.and_then(|id| p.entry(id)).and_then(|e| e.host.clone());
+    let host = host
+        .map(str::to_string)
+        .or(if p.hosts.is_empty() { None } else { placed });
+    match (&host, only) {
+        (Some(h), _) => p.bus = p.host_bus(h, &args.router)?,
+        (None, _) if !args.router.is_empty() => {
+            anyhow::bail!(
+                "--router needs a placement ([hosts] in the pipeline) and --host or a placed component"
+            )
+        }
+        _ => {}
+    }
+    let reports = match (host.as_deref(), only) {
+        (Some(h), None) => touchdown::runtime::run_host(&p, h)?,
+        (_, only) => touchdown::runtime::run(&p, only)?,
+    };
     summarize(&reports, summary_json)
 }
 

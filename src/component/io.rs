@@ -73,6 +73,8 @@ struct Life {
     capacity: usize,
     started: Instant,
     ended: Option<Instant>,
+    /// How long the message it took last had waited since it reached this process.
+    last_wait: std::time::Duration,
 }
 
 /// What the stats publisher reads of a running component: its counters and its queue.
@@ -91,6 +93,15 @@ impl Probe {
     pub fn queue(&self) -> (usize, usize) {
         let l = self.life.lock().unwrap_or_else(|e| e.into_inner());
         (l.queue.as_ref().map_or(0, |q| q.len()), l.capacity)
+    }
+    /// How far behind its newest input it is, in seconds: how long the message it took last
+    /// had waited in this process (0 while nothing waits).
+    pub fn lag(&self) -> f64 {
+        let l = self.life.lock().unwrap_or_else(|e| e.into_inner());
+        match &l.queue {
+            Some(q) if !q.is_empty() => l.last_wait.as_secs_f64(),
+            _ => 0.0,
+        }
     }
     /// Seconds it has run (until it ended), and whether it has.
     pub fn running(&self) -> (f64, bool) {
@@ -125,6 +136,7 @@ impl Io {
             queue: Some(rx.clone()),
             started: Instant::now(),
             ended: None,
+            last_wait: std::time::Duration::ZERO,
         };
         Self {
             id: id.to_string(),
@@ -268,9 +280,14 @@ impl Io {
                 input,
                 vehicle,
                 payload,
+                arrived,
             } => {
                 self.inputs.get(input)?;
                 lock(&self.counters).received += 1;
+                self.life
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .last_wait = arrived.elapsed();
                 trace!(input, %vehicle, "received");
                 Some(Incoming {
                     input,

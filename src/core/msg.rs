@@ -256,6 +256,12 @@ pub struct Stats {
     pub ended: bool,
     /// Host wall clock of the snapshot, ns.
     pub at_ns: i64,
+    /// The edge machine it runs on, when the pipeline names one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub host: Option<String>,
+    /// How far behind its newest input it is, in seconds (see `Probe::lag`).
+    #[serde(default)]
+    pub lag_s: f64,
 }
 
 impl Message for Stats {
@@ -462,6 +468,8 @@ mod tests {
             running_s: 1.5,
             ended: false,
             at_ns: 0,
+            host: Some("edge".into()),
+            lag_s: 0.25,
         });
     }
 

@@ -1,5 +1,6 @@
 //! `touchdown bench bus`: window-to-prediction latency between two processes on one host, over
-//! iceoryx2 and over zenoh, side by side in one run.
+//! iceoryx2 and over zenoh (peer to peer, through a `touchdown router` process over TCP, and
+//! through it over mutual TLS with a password), side by side in one run.
 //!
 //! For each transport a real `touchdown stage cv` process runs from a generated pipeline; this
 //! process plays its window stage (publishing windows, each stamped with its send time) and
@@ -51,6 +52,32 @@ pub struct BusBenchRow {
     pub stage_cpu: f64,
     /// Cores this process (producer and consumer) used during the phase.
     pub client_cpu: f64,
+    /// Cores the router process used during the phase (links through a router).
+    pub router_cpu: f64,
+}
+
+/// How the two processes are linked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Link {
+    /// iceoryx2 shared memory.
+    Iceoryx2,
+    /// zenoh peers, TCP on loopback.
+    Zenoh,
+    /// zenoh clients of a `touchdown router` process, TCP.
+    ZenohRouter,
+    /// The same over mutual TLS with user/password (`ops/zenoh/make-certs`' certificates).
+    ZenohRouterTls,
+}
+
+impl Link {
+    pub fn name(self) -> &'static str {
+        match self {
+            Link::Iceoryx2 => "iceoryx2",
+            Link::Zenoh => "zenoh",
+            Link::ZenohRouter => "zenoh-router",
+            Link::ZenohRouterTls => "zenoh-router-tls",
+        }
+    }
 }
 
 /// What to run.
@@ -68,6 +95,8 @@ pub struct BusBench {
     pub flood: u64,
     /// Subscriber buffer of the iceoryx2 services, and zenoh's component queues.
     pub buffer: usize,
+    /// The links, in order.
+    pub links: Vec<Link>,
 }
 
 /// CPU seconds of a process so far, from `/proc/<pid>/stat` (utime + stime).
@@ -93,7 +122,7 @@ fn own_cpu() -> f64 {
     cpu_time::ProcessTime::now().as_duration().as_secs_f64()
 }
 
-fn pipeline_text(site: &str, transport: Transport, buffer: usize) -> String {
+fn pipeline_text(site: &str, transport: Transport, buffer: usize, bus: &str) -> String {
     format!(
         r#"site = "{site}"
 [bus]
@@ -101,6 +130,7 @@ listen = []
 local = "{transport}"
 queue = {buffer}
 stats_every = 0
+{bus}
 [bus.iceoryx2]
 buffer = {buffer}
 [[sources]]
@@ -131,6 +161,52 @@ dir = "unused"
 
 struct Stage {
     child: Child,
+}
+
+/// A router for the benchmark's two processes: TLS (with mutual authentication and usrpwd,
+/// no access control) when `certs` is given.
+fn router_config(
+    dir: &std::path::Path,
+    certs: Option<&std::path::Path>,
+) -> Result<PathBuf, BusBenchError> {
+    let tls = match certs {
+        None => String::new(),
+        Some(c) => format!(
+            r#"transport: {{ link: {{ protocols: ["tls"], tls: {{ root_ca_certificate: "{0}/ca.pem", listen_certificate: "{0}/router.pem", listen_private_key: "{0}/router.key", enable_mtls: true }} }}, auth: {{ usrpwd: {{ dictionary_file: "{0}/users.txt" }} }} }},"#,
+            c.display()
+        ),
+    };
+    let path = dir.join(if certs.is_some() {
+        "router-tls.json5"
+    } else {
+        "router.json5"
+    });
+    std::fs::write(
+        &path,
+        format!(
+            "{{ mode: \"router\", scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }}, {tls} }}\n"
+        ),
+    )?;
+    Ok(path)
+}
+
+/// The test CA and certificates of `ops/zenoh/make-certs` (run from the current directory,
+/// the checkout), made once in `dir/certs`.
+fn certs(dir: &std::path::Path) -> Result<PathBuf, BusBenchError> {
+    let c = dir.join("certs");
+    if !c.join("ca.pem").is_file() {
+        let st = Command::new("ops/zenoh/make-certs")
+            .arg(&c)
+            .stdout(Stdio::null())
+            .status()?;
+        if !st.success() {
+            return Err(BusBenchError::Run(format!(
+                "ops/zenoh/make-certs {} failed (run from the checkout)",
+                c.display()
+            )));
+        }
+    }
+    Ok(c)
 }
 
 impl Drop for Stage {
@@ -166,41 +242,89 @@ fn window(vehicle: &str, seq: u64) -> Window {
     }
 }
 
-/// Runs every phase over one transport.
-pub fn run_transport(
-    b: &BusBench,
-    transport: Transport,
-) -> Result<Vec<BusBenchRow>, BusBenchError> {
+/// Runs every phase over one link.
+pub fn run_transport(b: &BusBench, link: Link) -> Result<Vec<BusBenchRow>, BusBenchError> {
     std::fs::create_dir_all(&b.dir)?;
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
+    let free = || -> Result<u16, BusBenchError> {
+        Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port())
+    };
+    let port = free()?;
+    let name = link.name();
+    let transport = if link == Link::Iceoryx2 {
+        Transport::Iceoryx2
+    } else {
+        Transport::Zenoh
+    };
     let site = format!("bench{}{port}", std::process::id());
-    let pipeline = b.dir.join(format!("bus-{transport}.toml"));
-    std::fs::write(&pipeline, pipeline_text(&site, transport, b.buffer))?;
-    let log = std::fs::File::create(b.dir.join(format!("bus-{transport}-cv.log")))?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let child = Command::new(&b.exe)
-        .args(["stage", "cv", "--pipeline"])
-        .arg(&pipeline)
-        .args(["--listen", &endpoint])
+    let certs = match link {
+        Link::ZenohRouterTls => Some(certs(&b.dir)?.canonicalize()?),
+        _ => None,
+    };
+    // Through a router: its own process; the stage and this process are its clients.
+    let (router, endpoint, stage_bus) = match link {
+        Link::ZenohRouter | Link::ZenohRouterTls => {
+            let scheme = if certs.is_some() { "tls" } else { "tcp" };
+            let ep = format!("{scheme}/127.0.0.1:{port}");
+            let config = router_config(&b.dir, certs.as_deref())?;
+            let log = std::fs::File::create(b.dir.join(format!("bus-{name}-router.log")))?;
+            let child = Command::new(&b.exe)
+                .args(["router", "--config"])
+                .arg(&config)
+                .args(["--listen", &ep])
+                .stdout(Stdio::null())
+                .stderr(log)
+                .spawn()?;
+            let mut bus = format!("mode = \"client\"\nconnect = [\"{ep}\"]\n");
+            if let Some(c) = &certs {
+                bus.push_str(&format!(
+                    "certs = \"{}\"\nidentity = \"edge\"\n",
+                    c.display()
+                ));
+            }
+            (Some(Stage { child }), ep, bus)
+        }
+        _ => (None, format!("tcp/127.0.0.1:{port}"), String::new()),
+    };
+    let pipeline = b.dir.join(format!("bus-{name}.toml"));
+    std::fs::write(
+        &pipeline,
+        pipeline_text(&site, transport, b.buffer, &stage_bus),
+    )?;
+    let log = std::fs::File::create(b.dir.join(format!("bus-{name}-cv.log")))?;
+    let mut cmd = Command::new(&b.exe);
+    cmd.args(["stage", "cv", "--pipeline"]).arg(&pipeline);
+    if router.is_none() {
+        cmd.args(["--listen", &endpoint]);
+    }
+    let child = cmd
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()?;
     let stage = Stage { child };
     let pid = stage.child.id();
+    let router_pid = router.as_ref().map(|r| r.child.id());
+    let router_cpu = || -> Result<f64, BusBenchError> { router_pid.map_or(Ok(f64::NAN), proc_cpu) };
 
-    let bus: Box<dyn Bus> = match transport {
-        Transport::Zenoh => Box::new(ZenohBus::open(
+    let bus: Box<dyn Bus> = match link {
+        Link::Zenoh | Link::ZenohRouter | Link::ZenohRouterTls => Box::new(ZenohBus::open(
             &BusConfig {
+                mode: if router.is_some() {
+                    crate::bus::Mode::Client
+                } else {
+                    crate::bus::Mode::Peer
+                },
                 listen: Vec::new(),
                 connect: vec![endpoint],
+                certs: certs.clone(),
+                identity: certs.as_ref().map(|_| "storage".to_string()),
                 ..BusConfig::default()
             },
             &site,
         )?),
-        Transport::Iceoryx2 => Box::new(Iceoryx2Bus::open(
+        Link::Iceoryx2 => Box::new(Iceoryx2Bus::open(
             &ShmConfig {
                 buffer: b.buffer,
                 ..ShmConfig::default()
@@ -221,10 +345,10 @@ pub fn run_transport(
     if let Err(e) = started {
         return Err(BusBenchError::Run(format!(
             "{e} (the stage's log: {})",
-            b.dir.join(format!("bus-{transport}-cv.log")).display()
+            b.dir.join(format!("bus-{name}-cv.log")).display()
         )));
     }
-    let mut publisher = bus.publisher(&Topic::Window)?;
+    let mut publisher = bus.output(&Topic::Window, "win", &cv)?;
     let mut rows = Vec::new();
 
     // Idle: the stage waits for data (its routes to the sink checked, nothing sent).
@@ -232,7 +356,7 @@ pub fn run_transport(
     std::thread::sleep(Duration::from_secs_f64(b.idle_seconds));
     let idle = (proc_cpu(pid)? - c0) / t0.elapsed().as_secs_f64();
     rows.push(BusBenchRow {
-        transport: transport.to_string(),
+        transport: name.to_string(),
         phase: "idle".into(),
         vehicles: 0,
         target_hz: 0.0,
@@ -245,6 +369,7 @@ pub fn run_transport(
         max_us: f64::NAN,
         stage_cpu: idle,
         client_cpu: f64::NAN,
+        router_cpu: f64::NAN,
     });
 
     let mut seq = 0u64;
@@ -264,7 +389,7 @@ pub fn run_transport(
     phases.push(("flood".into(), 100, f64::INFINITY, b.flood));
     for (phase, vehicles, hz, n) in phases {
         let names: Vec<String> = (0..vehicles).map(|i| format!("v{i}")).collect();
-        let (s0, c0, t0) = (proc_cpu(pid)?, own_cpu(), Instant::now());
+        let (s0, c0, r0, t0) = (proc_cpu(pid)?, own_cpu(), router_cpu()?, Instant::now());
         let (latencies, sent_secs) = std::thread::scope(|s| {
             let producer = s.spawn(|| -> Result<f64, BusError> {
                 let start = Instant::now();
@@ -302,11 +427,12 @@ pub fn run_transport(
         let elapsed = t0.elapsed().as_secs_f64();
         let stage_cpu = (proc_cpu(pid)? - s0) / elapsed;
         let client_cpu = (own_cpu() - c0) / elapsed;
+        let router_cpu = (router_cpu()? - r0) / elapsed;
         seq += n / u64::from(vehicles) + 1;
         let mut sorted = latencies.clone();
         sorted.sort_by(f64::total_cmp);
         rows.push(BusBenchRow {
-            transport: transport.to_string(),
+            transport: name.to_string(),
             phase,
             vehicles,
             target_hz: hz,
@@ -320,6 +446,7 @@ pub fn run_transport(
             max_us: sorted.last().copied().unwrap_or(f64::NAN),
             stage_cpu,
             client_cpu,
+            router_cpu,
         });
     }
     // End of stream: the stage ends, confirms, and exits.
@@ -345,13 +472,16 @@ pub fn run_transport(
     }
     drop(publisher);
     bus.close();
+    drop(router);
     Ok(rows)
 }
 
-/// Both transports, iceoryx2 first.
+/// Every link of `b`, in order.
 pub fn run(b: &BusBench) -> Result<Vec<BusBenchRow>, BusBenchError> {
-    let mut rows = run_transport(b, Transport::Iceoryx2)?;
-    rows.extend(run_transport(b, Transport::Zenoh)?);
+    let mut rows = Vec::new();
+    for link in &b.links {
+        rows.extend(run_transport(b, *link)?);
+    }
     Ok(rows)
 }
 
@@ -372,7 +502,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         for t in [Transport::Zenoh, Transport::Iceoryx2] {
             let path = dir.path().join("p.toml");
-            std::fs::write(&path, pipeline_text("s", t, 64)).unwrap();
+            std::fs::write(&path, pipeline_text("s", t, 64, "")).unwrap();
             let p = crate::pipeline::Pipeline::load(&path, &[]).unwrap();
             assert_eq!(p.transport(&Topic::Window), t);
         }

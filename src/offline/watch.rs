@@ -3,6 +3,10 @@
 //! message rate, last position, time since its last fix, drops by reason, and which models'
 //! predictions come back for it) and every component's counters (from `stats/<component>`).
 //!
+//! Given the pipeline's components (and the host each runs on), it also names every expected
+//! component it has not heard from, or not for [`SILENT_AFTER`]: on a site spread over several
+//! machines, that is the first sign of a host or link down.
+//!
 //! It only listens: positions and stats are decoded, predictions counted from their keys (the
 //! model and vehicle are key chunks), so its callbacks are cheap.
 
@@ -21,6 +25,10 @@ use crate::core::msg::{Message, Position, Stats};
 /// Rates are over this last stretch of time.
 const RATE_WINDOW: Duration = Duration::from_secs(5);
 
+/// A running component whose last stats snapshot is older than this is missing (snapshots come
+/// every `bus.stats_every`, 1 s by default).
+pub const SILENT_AFTER: Duration = Duration::from_secs(5);
+
 #[derive(Debug, Default)]
 struct VehicleSeen {
     source: String,
@@ -36,6 +44,10 @@ struct VehicleSeen {
 pub struct Seen {
     vehicles: BTreeMap<String, VehicleSeen>,
     stats: BTreeMap<String, Stats>,
+    /// When each component's last snapshot arrived here.
+    heard: BTreeMap<String, Instant>,
+    /// The pipeline's components, with the host each runs on: those not heard are missing.
+    expected: BTreeMap<String, Option<String>>,
     /// Samples on watched keys that did not decode.
     pub undecoded: u64,
 }
@@ -66,12 +78,23 @@ pub struct PredictionsView {
     pub since_last_s: f64,
 }
 
+/// An expected component not heard from.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct MissingView {
+    pub component: String,
+    pub host: Option<String>,
+    /// Seconds since its last snapshot; `None`: never heard.
+    pub silent_s: Option<f64>,
+}
+
 /// What `watch --once --format json` prints.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Snapshot {
     pub site: String,
     pub vehicles: Vec<VehicleView>,
     pub components: Vec<Stats>,
+    /// Components of the pipeline not heard from, or silent for too long (not after they ended).
+    pub missing: Vec<MissingView>,
     pub undecoded: u64,
 }
 
@@ -90,6 +113,34 @@ impl Seen {
             v.recent.pop_front();
         }
         v.last = Some((now, p));
+    }
+
+    fn stats(&mut self, s: Stats, now: Instant) {
+        self.heard.insert(s.component.clone(), now);
+        self.stats.insert(s.component.clone(), s);
+    }
+
+    /// Expect these components (id → host): the snapshot names those it does not hear.
+    pub fn expect(&mut self, components: BTreeMap<String, Option<String>>) {
+        self.expected = components;
+    }
+
+    fn missing(&self, now: Instant) -> Vec<MissingView> {
+        self.expected
+            .iter()
+            .filter_map(|(id, host)| {
+                let silent = self.heard.get(id).map(|t| now.duration_since(*t));
+                let ended = self.stats.get(id).is_some_and(|s| s.ended);
+                match silent {
+                    Some(d) if ended || d <= SILENT_AFTER => None,
+                    _ => Some(MissingView {
+                        component: id.clone(),
+                        host: host.clone(),
+                        silent_s: silent.map(|d| d.as_secs_f64()),
+                    }),
+                }
+            })
+            .collect()
     }
 
     fn prediction(&mut self, model: &str, vehicle: &str, now: Instant) {
@@ -176,6 +227,7 @@ impl Seen {
             site: site.to_string(),
             vehicles,
             components: self.stats.values().cloned().collect(),
+            missing: self.missing(now),
             undecoded: self.undecoded,
         }
     }
@@ -203,8 +255,23 @@ impl Watch {
             connect: connect.to_vec(),
             ..BusConfig::default()
         };
+        Self::open_with(site, &cfg, BTreeMap::new())
+    }
+
+    /// Opens a session as `cfg` says (a router's client with certificates, say), expecting
+    /// `expected` (component → host).
+    pub fn open_with(
+        site: &str,
+        cfg: &BusConfig,
+        expected: BTreeMap<String, Option<String>>,
+    ) -> Result<Self, BusError> {
+        let cfg = BusConfig {
+            listen: Vec::new(),
+            ..cfg.clone()
+        };
         let bus = ZenohBus::open(&cfg, site)?;
         let seen = Arc::new(Mutex::new(Seen::default()));
+        lock(&seen).expect(expected);
         let mut subs = Vec::new();
         let declare = |key: String, f: Box<dyn Fn(zenoh::sample::Sample) + Send + Sync>| {
             bus.session()
@@ -257,9 +324,7 @@ impl Watch {
             subs.push(declare(
                 stats_all(site),
                 Box::new(move |s| match Stats::decode(&s.payload().to_bytes()) {
-                    Ok(st) => {
-                        lock(&seen).stats.insert(st.component.clone(), st);
-                    }
+                    Ok(st) => lock(&seen).stats(st, Instant::now()),
                     Err(_) => lock(&seen).undecoded += 1,
                 }),
             )?);
@@ -331,25 +396,38 @@ pub fn render(s: &Snapshot) -> String {
     }
     let _ = writeln!(
         out,
-        "\n{:<12} {:<10} {:>10} {:>10} {:>11}  dropped",
-        "component", "type", "received", "sent", "queue"
+        "\n{:<12} {:<10} {:<10} {:>10} {:>10} {:>11} {:>8}  dropped",
+        "component", "host", "type", "received", "sent", "queue", "lag s"
     );
     for c in &s.components {
         let dropped: Vec<String> = c.dropped.iter().map(|(r, n)| format!("{r}={n}")).collect();
         let _ = writeln!(
             out,
-            "{:<12} {:<10} {:>10} {:>10} {:>11}  {}{}",
+            "{:<12} {:<10} {:<10} {:>10} {:>10} {:>11} {:>8.3}  {}{}",
             c.component,
+            c.host.as_deref().unwrap_or("-"),
             c.type_name,
             c.received,
             c.sent,
             format!("{}/{}", c.queue, c.queue_capacity),
+            c.lag_s,
             if dropped.is_empty() {
                 "-".into()
             } else {
                 dropped.join(" ")
             },
             if c.ended { "  (ended)" } else { "" },
+        );
+    }
+    for m in &s.missing {
+        let _ = writeln!(
+            out,
+            "MISSING {:<12} on {:<10} {}",
+            m.component,
+            m.host.as_deref().unwrap_or("-"),
+            m.silent_s
+                .map(|t| format!("silent for {t:.1} s"))
+                .unwrap_or_else(|| "never heard".into())
         );
     }
     if s.undecoded > 0 {
@@ -387,8 +465,14 @@ mod tests {
             seen.position(pos("a", i), t0 + Duration::from_millis(100 * i as u64));
         }
         seen.prediction("cv", "a", t0);
-        seen.stats.insert(
-            "mav".into(),
+        seen.expect(
+            [
+                ("mav".to_string(), Some("pad".to_string())),
+                ("gan".to_string(), Some("edge".to_string())),
+            ]
+            .into(),
+        );
+        seen.stats(
             Stats {
                 site: "s".into(),
                 component: "mav".into(),
@@ -409,7 +493,10 @@ mod tests {
                 running_s: 1.0,
                 ended: false,
                 at_ns: 0,
+                host: Some("pad".into()),
+                lag_s: 0.5,
             },
+            t0,
         );
         let s = seen.snapshot("s", t0 + Duration::from_secs(1));
         assert_eq!(s.vehicles.len(), 2);
@@ -430,5 +517,25 @@ mod tests {
             text.contains("jump=2") && text.contains("cv=1") && text.contains("ghost"),
             "{text}"
         );
+        // gan never reported; mav did, on its host, with its lag.
+        assert_eq!(
+            s.missing,
+            [MissingView {
+                component: "gan".into(),
+                host: Some("edge".into()),
+                silent_s: None
+            }]
+        );
+        assert!(
+            text.contains("MISSING gan") && text.contains("0.500"),
+            "{text}"
+        );
+        // A component silent for longer than SILENT_AFTER is missing too; one that ended is not.
+        let later = t0 + SILENT_AFTER + Duration::from_secs(1);
+        let s = seen.snapshot("s", later);
+        assert_eq!(s.missing.len(), 2, "{:?}", s.missing);
+        seen.stats.get_mut("mav").unwrap().ended = true;
+        let s = seen.snapshot("s", later);
+        assert_eq!(s.missing.len(), 1, "{:?}", s.missing);
     }
 }

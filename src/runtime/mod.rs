@@ -33,6 +33,8 @@ use crate::pipeline::{Entry, Pipeline, Role};
 pub enum RunError {
     #[error("no component {0:?} in the pipeline")]
     UnknownComponent(String),
+    #[error("no component runs on host {0:?} (see the pipeline's [hosts] sections)")]
+    NoHost(String),
     #[error("component {id:?} ({type_name}) cannot start")]
     Build {
         id: String,
@@ -85,6 +87,23 @@ pub fn run(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, Run
     }
 }
 
+/// Runs host `host`'s share of `p` (`[hosts.<host>]`) in this process, on `p.bus` (the host's
+/// bus: see [`Pipeline::host_bus`]). Links between its components stay in the process.
+pub fn run_host(p: &Pipeline, host: &str) -> Result<Vec<ComponentReport>, RunError> {
+    let mine: Vec<&Entry> = p
+        .components
+        .iter()
+        .filter(|e| e.host.as_deref() == Some(host))
+        .collect();
+    if mine.is_empty() {
+        return Err(RunError::NoHost(host.to_string()));
+    }
+    let built = build_entries(p, mine)?;
+    let bus = ZenohBus::open(&p.bus, &p.site)?;
+    info!(site = %p.site, host, connect = ?p.bus.connect, identity = ?p.bus.identity, "bus open");
+    run_on(&bus, p, built)
+}
+
 /// A built component of a pipeline.
 pub type Built<'p> = (&'p Entry, Box<dyn Component>);
 
@@ -98,6 +117,13 @@ pub fn build<'p>(p: &'p Pipeline, only: Option<&str>) -> Result<Vec<Built<'p>>, 
         ],
         None => p.components.iter().collect(),
     };
+    build_entries(p, selected)
+}
+
+fn build_entries<'p>(
+    p: &'p Pipeline,
+    selected: Vec<&'p Entry>,
+) -> Result<Vec<Built<'p>>, RunError> {
     let mut built = Vec::new();
     for e in selected {
         let c = p.build(e).map_err(|source| RunError::Build {
@@ -136,7 +162,11 @@ pub fn run_on(
             inputs.push((t.clone(), p.producers(t)));
         }
         drop(tx);
-        let output = e.output.as_ref().map(|t| bus.publisher(t)).transpose()?;
+        let output = e
+            .output
+            .as_ref()
+            .map(|t| bus.output(t, &e.id, &p.consumers(t)))
+            .transpose()?;
         if let Some(t) = &e.output {
             drains.push(bus.receipts(&e.id, p.consumers(t))?);
         }
@@ -193,9 +223,14 @@ pub fn run_on(
         .enable_all()
         .build()
         .map_err(|e| RunError::Runtime(e.to_string()))?;
-    let probes: Vec<(String, String, Probe)> = prepared
+    let probes: Vec<Watched> = prepared
         .iter()
-        .map(|(e, _, io, ..)| (e.id.clone(), e.type_name.clone(), io.probe()))
+        .map(|(e, _, io, ..)| Watched {
+            id: e.id.clone(),
+            type_name: e.type_name.clone(),
+            host: e.host.clone(),
+            probe: io.probe(),
+        })
         .collect();
     let (stop_stats, stats_stopped) = flume::bounded::<()>(0);
     let (reports, failed, signals) = std::thread::scope(|scope| {
@@ -219,12 +254,20 @@ type Prepared<'p> = (
     flume::Sender<()>,
 );
 
+/// A component as its stats snapshots name it.
+struct Watched {
+    id: String,
+    type_name: String,
+    host: Option<String>,
+    probe: Probe,
+}
+
 /// Publishes every component's counters every `every` until `stop` closes (every component
 /// has ended), then once more. A snapshot the bus cannot send is logged and skipped: stats never stop a run.
 fn publish_stats(
     bus: &dyn Bus,
     site: &str,
-    probes: &[(String, String, Probe)],
+    probes: &[Watched],
     every: Duration,
     stop: flume::Receiver<()>,
 ) {
@@ -234,7 +277,13 @@ fn publish_stats(
             stop.recv_deadline(next),
             Err(flume::RecvTimeoutError::Timeout)
         );
-        for (id, type_name, probe) in probes {
+        for Watched {
+            id,
+            type_name,
+            host,
+            probe,
+        } in probes
+        {
             let c = probe.counters();
             let (queue, capacity) = probe.queue();
             let (running_s, ended) = probe.running();
@@ -251,6 +300,8 @@ fn publish_stats(
                 running_s,
                 ended,
                 at_ns: now_ns(),
+                host: host.clone(),
+                lag_s: probe.lag(),
             };
             if let Err(e) = bus.publish_stats(&stats) {
                 tracing::debug!(component = %id, "stats not published: {e}");

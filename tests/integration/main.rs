@@ -7,6 +7,8 @@ mod bad_input;
 mod bus;
 mod common;
 mod demo_pipeline;
+mod deploy_systemd;
+mod deploy_vertiport;
 mod gan_smoke;
 mod gmr_models;
 mod gmr_reference;

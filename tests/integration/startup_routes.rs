@@ -102,6 +102,7 @@ fn a_consumer_answers_probes_and_queues_only_data_and_the_wire_is_the_documented
             vehicle,
             payload: Payload::Json(bytes),
             input,
+            ..
         } => {
             assert_eq!((vehicle.as_str(), input), ("uas1", 0));
             assert_eq!(bytes, pos.encode());

@@ -10,6 +10,10 @@ gateway that waits for it forwards nothing before this client can hear it; with 
 end of stream is confirmed on touchdown/<site>/done/<producer>/<id> (the receipt a component
 sends), and --linger-while KEY keeps the session open until that liveliness token (the
 gateway's) is gone, so the receipts reach it before this client closes.
+
+--user/--password-file/--ca make it a client of a secured router (ops/zenoh/router-secure.json5):
+TLS checked against the CA, no client certificate, logged in with zenoh's usrpwd. These are the
+zenoh keys an application sets.
 """
 
 from __future__ import annotations
@@ -36,6 +40,9 @@ def main() -> int:
     ap.add_argument("--until-ends", default="", help="comma-separated producer ids")
     ap.add_argument("--token", default="", help="touchdown/<site>/health/<id> to declare")
     ap.add_argument("--linger-while", default="", help="liveliness key to outlive")
+    ap.add_argument("--ca", type=Path, help="CA certificate (PEM) of a TLS router")
+    ap.add_argument("--user", default="", help="zenoh usrpwd user")
+    ap.add_argument("--password-file", type=Path, help="its password")
     a = ap.parse_args()
     until_ends = {p for p in a.until_ends.split(",") if p}
 
@@ -51,8 +58,17 @@ def main() -> int:
         return validators[schema_id]
 
     conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
+    # A client of a secured router; a peer of the pipeline's processes otherwise.
+    conf.insert_json5("mode", '"client"' if a.user else '"peer"')
     conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
+    if a.ca:
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(a.ca)))
+    if a.user and a.password_file:
+        password = a.password_file.read_text().strip()
+        conf.insert_json5(
+            "transport/auth/usrpwd",
+            json.dumps({"user": a.user, "password": password}),
+        )
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
     got = 0
