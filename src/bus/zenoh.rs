@@ -55,6 +55,12 @@ impl ZenohBus {
             "scouting/multicast/enabled",
             cfg.multicast_scouting.to_string(),
         )?;
+        if cfg.mode == Mode::Client {
+            // A client waits for its router as long as for its consumers (zenoh's default for
+            // clients is to fail at once), so processes may start in any order.
+            let ms = (cfg.startup_timeout * 1000.0).round() as i64;
+            set(&mut c, "connect/timeout_ms", ms.to_string())?;
+        }
         if let Some(dir) = &cfg.certs {
             secure(&mut c, dir, cfg.identity.as_deref())?;
         }

@@ -28,13 +28,16 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             out,
             json,
         } => bench_bus(
-            vehicles,
-            seconds,
-            idle,
-            flood,
-            buffer,
-            links,
-            out,
+            touchdown::offline::bench_bus::BusBench {
+                exe: std::env::current_exe()?,
+                dir: out,
+                loads: vehicles,
+                seconds,
+                idle_seconds: idle,
+                flood,
+                buffer,
+                links,
+            },
             json.as_deref(),
         ),
         BenchCommand::Mavlink {
@@ -67,27 +70,10 @@ pub fn execute(what: BenchCommand) -> Result<()> {
     }
 }
 
-fn bench_bus(
-    vehicles: Vec<u32>,
-    seconds: f64,
-    idle: f64,
-    flood: u64,
-    buffer: usize,
-    links: Vec<touchdown::offline::bench_bus::Link>,
-    out: std::path::PathBuf,
-    json: Option<&Path>,
-) -> Result<()> {
-    use touchdown::offline::bench_bus::{BusBench, run};
-    let b = BusBench {
-        exe: std::env::current_exe()?,
-        dir: out,
-        loads: vehicles,
-        seconds,
-        idle_seconds: idle,
-        flood,
-        buffer,
-        links: links.clone(),
-    };
+fn bench_bus(b: touchdown::offline::bench_bus::BusBench, json: Option<&Path>) -> Result<()> {
+    use touchdown::offline::bench_bus::run;
+    let (seconds, idle, flood, buffer) = (b.seconds, b.idle_seconds, b.flood, b.buffer);
+    let links = b.links.clone();
     let rows = run(&b)?;
     println!(
         "window -> cv stage (its own process) -> prediction, one host; latency = receive time - window created_ns; {seconds} s a load, idle {idle} s, flood {flood} windows, buffer {buffer}\n"

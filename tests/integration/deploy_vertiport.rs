@@ -82,12 +82,25 @@ fn tail(log: &Path) -> String {
 }
 
 /// Kills a terminal's whole process group when dropped (a router runs until stopped).
-struct Group(Guard);
+struct Group {
+    guard: Guard,
+    /// The group's id (its leader's pid), kept: the guard forgets the pid once it has exited.
+    pgid: u32,
+}
+
+impl Group {
+    fn spawn(cmd: &mut Command) -> Self {
+        let guard = Guard::spawn(cmd);
+        let pgid = guard.pid();
+        assert!(pgid > 0);
+        Self { guard, pgid }
+    }
+}
 
 impl Drop for Group {
     fn drop(&mut self) {
         let _ = Command::new("kill")
-            .args(["-TERM", "--", &format!("-{}", self.0.pid())])
+            .args(["-TERM", "--", &format!("-{}", self.pgid)])
             .status();
     }
 }
@@ -150,11 +163,11 @@ fn readme_deployment_runs_as_written() {
         .status()
         .unwrap();
     assert!(st.success(), "{}", tail(&logs.join("certs.log")));
-    let router = Group(Guard::spawn(&mut terminal(
+    let router = Group::spawn(&mut terminal(
         dir,
         &readme_block("router"),
         &logs.join("router.log"),
-    )));
+    ));
     wait_until("the router's listeners", RUN, || {
         accepts(7447) && accepts(7448)
     });
@@ -209,12 +222,8 @@ fn readme_stages_through_a_router_run_as_written() {
     let dir = tmp.path();
     site_copy(dir);
     let log = dir.join("stages.log");
-    let mut g = Group(Guard::spawn(&mut terminal(
-        dir,
-        &readme_block("stages"),
-        &log,
-    )));
-    let st = g.0.wait_or(RUN, "the README's stages block");
+    let mut g = Group::spawn(&mut terminal(dir, &readme_block("stages"), &log));
+    let st = g.guard.wait_or(RUN, "the README's stages block");
     assert!(st.success(), "{st}\n{}", tail(&log));
     let text = std::fs::read_to_string(&log).unwrap();
     assert!(text.contains("gan") && text.contains("gmr"), "{text}");
@@ -235,6 +244,8 @@ fn probe(args: &[&str]) -> serde_json::Value {
         String::from_utf8_lossy(&out.stderr)
     );
     let line = String::from_utf8_lossy(&out.stdout);
+    // The outcomes, for the record (`--nocapture`).
+    eprintln!("probe {}: {}", args.join(" "), line.trim());
     serde_json::from_str(line.trim()).unwrap_or_else(|e| panic!("{e}: {line}"))
 }
 
@@ -456,9 +467,15 @@ fn a_secured_site_admits_its_own_and_refuses_everyone_else() {
             "--user",
             "app",
         ])
-        .args(["--password-file", &file("certs/app.password")]);
+        .args(["--password-file", &file("certs/app.password")])
+        .args(["--ready-file", &file("logs/app.ready")]);
     logged(&mut app, "app");
     let mut app = Guard::spawn(&mut app);
+    // The pad starts once the application's subscription is declared (the router then tells
+    // the edge host's publishers about it).
+    wait_until("the application's subscription", RUN, || {
+        dir.join("logs/app.ready").exists()
+    });
     let guest_args = [
         "--connect",
         &apps_ep,
@@ -485,7 +502,8 @@ fn a_secured_site_admits_its_own_and_refuses_everyone_else() {
     let st = app.wait_or(RUN, "the application");
     assert!(
         st.success(),
-        "the authorised subscriber got no 50 predictions: {st}"
+        "the authorised subscriber got no 50 predictions: {st}\n{}",
+        tail(&logs.join("app.log"))
     );
     let predictions = std::fs::read_to_string(logs.join("app.log")).unwrap();
     assert!(predictions.lines().count() >= 50, "{predictions}");

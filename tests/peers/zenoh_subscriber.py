@@ -43,6 +43,7 @@ def main() -> int:
     ap.add_argument("--ca", type=Path, help="CA certificate (PEM) of a TLS router")
     ap.add_argument("--user", default="", help="zenoh usrpwd user")
     ap.add_argument("--password-file", type=Path, help="its password")
+    ap.add_argument("--ready-file", type=Path, help="created once the subscription is declared")
     a = ap.parse_args()
     until_ends = {p for p in a.until_ends.split(",") if p}
 
@@ -73,52 +74,60 @@ def main() -> int:
     conf.insert_json5("scouting/multicast/enabled", "false")
     got = 0
     ended: set[str] = set()
-    with zenoh.open(conf) as session:
-        sub = session.declare_subscriber(a.key)
-        gone = threading.Event()
-        if a.linger_while:
+    try:
+        with zenoh.open(conf) as session:
+            sub = session.declare_subscriber(a.key)
+            gone = threading.Event()
+            if a.linger_while:
 
-            def on_token(sample: zenoh.Sample) -> None:
-                if sample.kind == zenoh.SampleKind.DELETE:
-                    gone.set()
+                def on_token(sample: zenoh.Sample) -> None:
+                    if sample.kind == zenoh.SampleKind.DELETE:
+                        gone.set()
 
-            watch = session.liveliness().declare_subscriber(a.linger_while, on_token)
-        # Declared after the subscriber, on the same session: whoever sees it sees the
-        # subscription too.
-        token = session.liveliness().declare_token(a.token) if a.token else None
-        for sample in sub:
-            encoding = str(sample.encoding)
-            mime, _, schema_id = encoding.partition(";")
-            if mime != "application/json" or not schema_id:
-                print(f"unexpected encoding {encoding!r}", file=sys.stderr)
-                return 2
-            msg: dict[str, Any] = json.loads(sample.payload.to_bytes())
-            validator(schema_id).validate(msg)
-            if schema_id == "touchdown.eos.v1":
-                ended.add(msg["producer"])
-                if a.token:
-                    prefix, _, me = a.token.rpartition("/health/")
-                    session.put(f"{prefix}/done/{msg['producer']}/{me}", b"")
-                if until_ends and until_ends <= ended:
+                watch = session.liveliness().declare_subscriber(a.linger_while, on_token)
+            # Declared after the subscriber, on the same session: whoever sees it sees the
+            # subscription too.
+            token = session.liveliness().declare_token(a.token) if a.token else None
+            if a.ready_file:
+                a.ready_file.write_text("subscribed\n")
+            for sample in sub:
+                encoding = str(sample.encoding)
+                mime, _, schema_id = encoding.partition(";")
+                if mime != "application/json" or not schema_id:
+                    print(f"unexpected encoding {encoding!r}", file=sys.stderr)
+                    return 2
+                msg: dict[str, Any] = json.loads(sample.payload.to_bytes())
+                validator(schema_id).validate(msg)
+                if schema_id == "touchdown.eos.v1":
+                    ended.add(msg["producer"])
+                    if a.token:
+                        prefix, _, me = a.token.rpartition("/health/")
+                        session.put(f"{prefix}/done/{msg['producer']}/{me}", b"")
+                    if until_ends and until_ends <= ended:
+                        break
+                    continue
+                if schema_id != "touchdown.prediction.v1":
+                    continue
+                got += 1
+                if until_ends:
+                    continue
+                print(
+                    json.dumps({"key": str(sample.key_expr), "schema": schema_id, "msg": msg}),
+                    flush=True,
+                )
+                if got >= a.count:
                     break
-                continue
-            if schema_id != "touchdown.prediction.v1":
-                continue
-            got += 1
             if until_ends:
-                continue
-            print(
-                json.dumps({"key": str(sample.key_expr), "schema": schema_id, "msg": msg}),
-                flush=True,
-            )
-            if got >= a.count:
-                break
-        if until_ends:
-            print(json.dumps({"predictions": got}), flush=True)
-        if a.linger_while:
-            gone.wait()
-            del watch
-        del token
+                print(json.dumps({"predictions": got}), flush=True)
+            if a.linger_while:
+                gone.wait()
+                del watch
+            del token
+    except zenoh.ZError as e:
+        # zenoh's close can time out on a TLS link; everything received is printed already.
+        if "close" not in str(e):
+            raise
+        print(f"closing the session: {e}", file=sys.stderr)
     os._exit(0)
 
 
