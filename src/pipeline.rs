@@ -862,6 +862,45 @@ dir = "x"
         Topic::Window
     }
 
+    /// `[hosts]` places components and gives each host's processes their bus; every placement
+    /// problem is named, and a tls/ router needs certificates.
+    #[test]
+    fn hosts_place_components_and_make_their_bus() {
+        let hosts = r#"
+[hosts.pad]
+components = ["src"]
+router = ["tcp/10.0.0.1:7447"]
+[hosts.edge]
+components = ["win", "cv", "sink"]
+router = ["tcp/10.0.0.1:7447"]
+"#;
+        let p = parse(&text("", "", hosts)).unwrap();
+        assert_eq!(p.entry("cv").unwrap().host.as_deref(), Some("edge"));
+        let bus = p.host_bus("pad", &[]).unwrap();
+        assert_eq!(
+            (bus.mode, bus.connect.as_slice(), bus.identity.as_deref()),
+            (
+                crate::bus::Mode::Client,
+                ["tcp/10.0.0.1:7447".to_string()].as_slice(),
+                Some("pad")
+            )
+        );
+        let e = p
+            .host_bus("pad", &["tls/10.0.0.1:7447".to_string()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("tls/ needs certs"), "{e}");
+        assert!(p.host_bus("ghost", &[]).is_err());
+        // cv on two hosts, sink on none, and a host that contradicts a component's own host.
+        let bad = hosts
+            .replace(r#"["src"]"#, r#"["src", "cv"]"#)
+            .replace(r#", "sink""#, "");
+        let e = problems(&text("", "host = \"elsewhere\"", &bad));
+        assert!(e.contains("\"cv\" is placed on several hosts"), "{e}");
+        assert!(e.contains("\"sink\" is placed on no host"), "{e}");
+        assert!(e.contains("host = \"elsewhere\""), "{e}");
+    }
+
     fn cv() -> Topic {
         Topic::Prediction { model: "cv".into() }
     }

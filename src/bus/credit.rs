@@ -7,7 +7,10 @@
 //! write to for 5 s. So callbacks never block; each subscription hands its deliveries to a
 //! forwarding thread, and the wait moves to the producer:
 //! - the consumer counts each producer's messages as they enter its component's queue and
-//!   publishes the running count every [`ack_every`] messages on `credit/<producer>/<consumer>`;
+//!   publishes the running count every [`ack_every`] messages on `credit/<producer>/<consumer>`,
+//!   and whatever it has not told yet once nothing has arrived for [`IDLE_FLUSH`] (so a
+//!   producer whose window is smaller than the consumer's interval, another `bus.queue`, is
+//!   never left waiting);
 //! - the producer keeps, per expected consumer, how many it sent and how many were counted, and
 //!   waits before a put while any live consumer has a full window ([`Gate::window`]) outstanding.
 //!
@@ -43,6 +46,9 @@ impl Credit {
         })
     }
 }
+
+/// A consumer with nothing new to forward for this long tells its producers what it has taken.
+pub const IDLE_FLUSH: Duration = Duration::from_millis(20);
 
 /// How often a consumer grants credit, for a window of `window` messages: four times a window,
 /// so a producer that keeps up never waits.
@@ -222,6 +228,30 @@ impl Taken {
         }
         None
     }
+
+    /// Whether some producer has messages taken but not yet told.
+    pub fn untold(&self) -> bool {
+        self.counts.values().any(|(taken, told)| taken > told)
+    }
+
+    /// Credits for every producer with messages taken but not yet told.
+    pub fn flush(&mut self) -> Vec<(String, Credit)> {
+        let instance = self.instance;
+        self.counts
+            .iter_mut()
+            .filter(|(_, (taken, told))| taken > told)
+            .map(|(p, (taken, told))| {
+                *told = *taken;
+                (
+                    p.clone(),
+                    Credit {
+                        instance,
+                        taken: *taken,
+                    },
+                )
+            })
+            .collect()
+    }
 }
 
 #[cfg(test)]
@@ -255,6 +285,11 @@ mod tests {
         assert_eq!(told, vec![2, 4, 6, 8]);
         // Each producer is counted apart.
         assert_eq!(t.take("q"), None);
+        // What is not told yet goes out on a flush, once.
+        let flushed: Vec<(String, u64)> =
+            t.flush().into_iter().map(|(p, c)| (p, c.taken)).collect();
+        assert_eq!(flushed, vec![("p".to_string(), 9), ("q".to_string(), 1)]);
+        assert!(t.flush().is_empty() && !t.untold());
     }
 
     /// The producer stops at a full window and goes on when credit arrives, from another thread.

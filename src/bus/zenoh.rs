@@ -20,7 +20,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Config, Session};
 
-use super::credit::{Credit, Gate, Taken};
+use super::credit::{Credit, Gate, IDLE_FLUSH, Taken};
 use super::{
     Bus, BusConfig, BusError, Declared, Delivery, Mode, Payload, Publish, Receipts, Topic,
     schema_of, topic,
@@ -537,37 +537,78 @@ struct Forward {
 }
 
 impl Forward {
+    fn grant(&self, producer: &str, credit: Credit) {
+        let key = topic::credit_key(&self.site, producer, &self.consumer);
+        // Blocking and reliable: a lost credit could leave a producer waiting.
+        if let Err(e) = self
+            .session
+            .put(key, credit.encode())
+            .congestion_control(CongestionControl::Block)
+            .wait()
+        {
+            tracing::warn!(error = %e, producer, "credit not sent");
+        }
+    }
+
+    /// Hands one delivery on; `false` once the component has stopped reading.
+    fn handle(&mut self, handed: Handed, queue: &flume::Sender<Delivery>) -> bool {
+        match handed {
+            Handed::Data { delivery, producer } => {
+                if queue.send(delivery).is_err() {
+                    return false;
+                }
+                if let Some(p) = producer
+                    && let Some(credit) = self.taken.take(&p)
+                {
+                    self.grant(&p, credit);
+                }
+            }
+            Handed::End { input, producer } => {
+                let key = topic::done_key(&self.site, &producer, &self.consumer);
+                if queue.send(Delivery::End { input, producer }).is_err() {
+                    return false;
+                }
+                // Blocking, as data: a dropped receipt would hold its producer's process
+                // for startup_timeout and then warn of a loss that did not happen.
+                if let Err(e) = self
+                    .session
+                    .put(key, Vec::<u8>::new())
+                    .congestion_control(CongestionControl::Block)
+                    .wait()
+                {
+                    tracing::warn!(error = %e, "end of stream receipt not sent");
+                }
+            }
+        }
+        true
+    }
+
     fn run(mut self, pending: flume::Receiver<Handed>, queue: flume::Sender<Delivery>) {
-        for handed in pending {
-            match handed {
-                Handed::Data { delivery, producer } => {
-                    if queue.send(delivery).is_err() {
-                        return;
-                    }
-                    if let Some(p) = producer
-                        && let Some(credit) = self.taken.take(&p)
-                    {
-                        let key = topic::credit_key(&self.site, &p, &self.consumer);
-                        // Blocking and reliable: a lost credit could leave a producer waiting.
-                        if let Err(e) = self
-                            .session
-                            .put(key, credit.encode())
-                            .congestion_control(CongestionControl::Block)
-                            .wait()
-                        {
-                            tracing::warn!(error = %e, producer = %p, "credit not sent");
+        loop {
+            // Nothing to tell: sleep until the next delivery (no timer while idle).
+            if !self.taken.untold() {
+                match pending.recv() {
+                    Ok(h) => {
+                        if !self.handle(h, &queue) {
+                            return;
                         }
+                        continue;
                     }
+                    Err(_) => return,
                 }
-                Handed::End { input, producer } => {
-                    let key = topic::done_key(&self.site, &producer, &self.consumer);
-                    if queue.send(Delivery::End { input, producer }).is_err() {
-                        return;
+            }
+            let handed = match pending.recv_timeout(IDLE_FLUSH) {
+                Ok(h) => h,
+                Err(flume::RecvTimeoutError::Timeout) => {
+                    for (p, credit) in self.taken.flush() {
+                        self.grant(&p, credit);
                     }
-                    if let Err(e) = self.session.put(key, Vec::<u8>::new()).wait() {
-                        tracing::warn!(error = %e, "end of stream receipt not sent");
-                    }
+                    continue;
                 }
+                Err(flume::RecvTimeoutError::Disconnected) => return,
+            };
+            if !self.handle(handed, &queue) {
+                return;
             }
         }
     }
