@@ -50,10 +50,11 @@ impl Credit {
 /// A consumer with nothing new to forward for this long tells its producers what it has taken.
 pub const IDLE_FLUSH: Duration = Duration::from_millis(20);
 
-/// How often a consumer grants credit, for a window of `window` messages: four times a window,
-/// so a producer that keeps up never waits.
+/// How often a consumer grants credit, for a window of `window` messages: four times a window
+/// and at least every 16 messages, so a producer that keeps up never waits, even one whose
+/// window (its process's `bus.queue`) is smaller than this consumer's.
 pub fn ack_every(window: usize) -> u64 {
-    (window as u64 / 4).max(1)
+    (window as u64 / 4).clamp(1, 16)
 }
 
 #[derive(Debug, Default)]

@@ -318,6 +318,7 @@ pub fn run_transport(b: &BusBench, link: Link) -> Result<Vec<BusBenchRow>, BusBe
                 },
                 listen: Vec::new(),
                 connect: vec![endpoint],
+                queue: b.buffer,
                 certs: certs.clone(),
                 identity: certs.as_ref().map(|_| "storage".to_string()),
                 ..BusConfig::default()
