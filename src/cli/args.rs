@@ -73,6 +73,9 @@ pub enum Command {
         #[command(flatten)]
         args: PipelineArgs,
     },
+    /// Convert the journals a killed Parquet sink left under DIR into their Parquet files (a
+    /// sink does this for its own when it starts; run it while no sink writes to DIR).
+    Recover { dir: PathBuf },
     /// Per-model, per-point displacement error from a Parquet sink's directory.
     Report {
         dir: PathBuf,

@@ -8,6 +8,7 @@ mod eval;
 mod fit;
 mod flights;
 mod mavsim;
+mod recover;
 mod report;
 mod router;
 mod run;
@@ -40,6 +41,7 @@ pub fn execute(cli: Cli) -> Result<()> {
             summary_json,
         } => run::execute(&pipeline, &args, Some(&id), None, summary_json.as_deref()),
         Command::Check { pipeline, args } => check::execute(&pipeline, &args),
+        Command::Recover { dir } => recover::execute(&dir),
         Command::Report {
             dir,
             format,

@@ -3,6 +3,7 @@
 //! read, and the live sources' wire formats (MAVLink frames and `.tlog`s).
 
 pub mod flight_log;
+pub mod journal;
 pub mod mavlink_wire;
 pub mod message_tables;
 pub mod window_file;

@@ -5,7 +5,13 @@
 //! (UTC) taken from each row's wall-clock time. A file is written under a hidden temporary name
 //! (`.part-….parquet.tmp`) and renamed when closed: on rotation (`max_rows` rows or `max_age`
 //! seconds), at end of input, and on SIGTERM (the queue is drained first). So every
-//! `*.parquet` file is complete and readable; only a killed process leaves a `.tmp` behind.
+//! `*.parquet` file is complete and readable.
+//!
+//! A crash must not lose the open file: beside it, its journal (`.part-….parquet.arrows`, an
+//! Arrow IPC stream, [`crate::formats::journal`]) gets every batch, synced to disk, at the
+//! latest `flush_every` seconds after its first row arrived. Closing the Parquet file removes
+//! the journal. A killed sink leaves the journal behind; the sink converts its own leftovers
+//! into their Parquet files when it starts, and `touchdown recover DIR` converts any ([`recover`]).
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -21,6 +27,7 @@ use crate::bus::Payload;
 use crate::bus::Topic;
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::msg::{Data, Position, Prediction, Score, Window};
+use crate::formats::journal::{self, Journal};
 use crate::formats::message_tables::Row;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -40,6 +47,10 @@ pub struct ParquetConfig {
     /// zstd level, 1..=22.
     #[serde(default = "default_zstd_level")]
     pub zstd_level: i32,
+    /// Rows reach the journal (and the disk) at most this many seconds after they arrived:
+    /// the most a crash or power cut loses.
+    #[serde(default = "default_flush_every")]
+    pub flush_every: f64,
 }
 
 fn default_max_rows() -> u64 {
@@ -54,6 +65,9 @@ fn default_batch_rows() -> usize {
 fn default_zstd_level() -> i32 {
     3
 }
+fn default_flush_every() -> f64 {
+    1.0
+}
 
 impl ParquetConfig {
     pub fn problems(&self) -> Vec<String> {
@@ -66,6 +80,12 @@ impl ParquetConfig {
         }
         if self.batch_rows == 0 {
             out.push("batch_rows must be >= 1".into());
+        }
+        if !(self.flush_every > 0.0 && self.flush_every.is_finite()) {
+            out.push(format!(
+                "flush_every = {} must be > 0 seconds",
+                self.flush_every
+            ));
         }
         if ZstdLevel::try_new(self.zstd_level).is_err() {
             out.push(format!(
@@ -84,12 +104,12 @@ impl ParquetConfig {
             value: self.zstd_level.to_string(),
             range: "1..=22",
         })?;
-        let props = WriterProperties::builder()
-            .set_compression(Compression::ZSTD(level))
-            .set_max_row_group_row_count(Some(self.batch_rows.max(1024)))
-            .build();
+        let props = writer_props(level, self.batch_rows);
         let sink = cx.id().to_string();
         Ok(ParquetSink {
+            dir: dir.clone(),
+            props: props.clone(),
+            sink: sink.clone(),
             positions: TableWriter::new(
                 dir.join(Position::TABLE),
                 sink.clone(),
@@ -111,6 +131,20 @@ impl ParquetConfig {
             scores: TableWriter::new(dir.join(Score::TABLE), sink, props, self.clone()),
         })
     }
+}
+
+/// How the sink writes Parquet: zstd at `level`, row groups of `batch_rows` (at least 1,024).
+pub fn writer_props(level: ZstdLevel, batch_rows: usize) -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(level))
+        .set_max_row_group_row_count(Some(batch_rows.max(1024)))
+        .build()
+}
+
+/// [`writer_props`] with the sink's defaults.
+pub fn default_writer_props() -> WriterProperties {
+    let level = ZstdLevel::try_new(default_zstd_level()).unwrap_or_default();
+    writer_props(level, default_batch_rows())
 }
 
 /// Refuses a directory that cannot be made or written, without making it: the nearest part of
@@ -158,8 +192,18 @@ impl From<WriteError> for ComponentError {
     }
 }
 
+impl From<journal::JournalError> for WriteError {
+    fn from(e: journal::JournalError) -> Self {
+        WriteError {
+            path: e.path,
+            why: e.why,
+        }
+    }
+}
+
 struct OpenFile {
     writer: ArrowWriter<File>,
+    journal: Journal,
     tmp: PathBuf,
     path: PathBuf,
     day: String,
@@ -175,6 +219,8 @@ pub struct TableWriter<R: Row> {
     started_ns: i64,
     buf: Vec<R>,
     buf_day: Option<String>,
+    /// When the oldest buffered row arrived (it must reach the journal `flush_every` after).
+    buf_since: Option<Instant>,
     open: Option<OpenFile>,
     next_file: u64,
     /// When the first row of the current file arrived (its age counts from then).
@@ -200,6 +246,7 @@ impl<R: Row> TableWriter<R> {
             started_ns: crate::core::msg::now_ns(),
             buf: Vec::new(),
             buf_day: None,
+            buf_since: None,
             open: None,
             next_file: 0,
             first_row_at: None,
@@ -223,7 +270,9 @@ impl<R: Row> TableWriter<R> {
             self.close()?;
         }
         self.buf_day = Some(day);
-        self.first_row_at.get_or_insert_with(Instant::now);
+        let now = Instant::now();
+        self.first_row_at.get_or_insert(now);
+        self.buf_since.get_or_insert(now);
         self.buf.push(row);
         if self.buf.len() >= self.cfg.batch_rows {
             self.flush()?;
@@ -249,10 +298,12 @@ impl<R: Row> TableWriter<R> {
         let n = self.buf.len() as u64;
         if let Some(f) = self.open.as_mut() {
             f.writer.write(&batch).map_err(|e| Self::err(&f.tmp, e))?;
+            f.journal.append(&batch)?;
             f.rows += n;
         }
         self.rows += n;
         self.buf.clear();
+        self.buf_since = None;
         if self
             .open
             .as_ref()
@@ -276,9 +327,11 @@ impl<R: Row> TableWriter<R> {
         let file = File::create(&tmp).map_err(|e| Self::err(&tmp, e))?;
         let writer = ArrowWriter::try_new(file, R::schema(), Some(self.props.clone()))
             .map_err(|e| Self::err(&tmp, e))?;
+        let journal = Journal::create(&dir.join(format!(".{name}{JOURNAL}")), &R::schema())?;
         debug!(file = %tmp.display(), "opened");
         Ok(OpenFile {
             writer,
+            journal,
             tmp,
             path,
             day: day.to_string(),
@@ -295,22 +348,37 @@ impl<R: Row> TableWriter<R> {
         let file = f.writer.into_inner().map_err(|e| Self::err(&f.tmp, e))?;
         file.sync_all().map_err(|e| Self::err(&f.tmp, e))?;
         std::fs::rename(&f.tmp, &f.path).map_err(|e| Self::err(&f.path, e))?;
+        f.journal.remove()?;
         info!(file = %f.path.display(), rows = f.rows, "parquet file closed");
         self.closed.push(f.path);
         Ok(())
     }
 
     /// When the current file (open, or still only buffered) must be closed by age.
-    fn deadline(&self) -> Option<Instant> {
+    fn close_due(&self) -> Option<Instant> {
         self.first_row_at
             .map(|t| t + Duration::from_secs_f64(self.cfg.max_age))
     }
 
-    /// Rotates by age: writes and closes the current file once `max_age` has passed.
-    fn rotate_if_due(&mut self, now: Instant) -> Result<(), WriteError> {
-        if self.deadline().is_some_and(|d| now >= d) {
+    /// When the buffered rows must reach the journal.
+    fn flush_due(&self) -> Option<Instant> {
+        self.buf_since
+            .map(|t| t + Duration::from_secs_f64(self.cfg.flush_every))
+    }
+
+    /// The next moment something is due.
+    fn deadline(&self) -> Option<Instant> {
+        self.close_due().into_iter().chain(self.flush_due()).min()
+    }
+
+    /// Flushes rows that have waited `flush_every`; writes and closes the current file once
+    /// `max_age` has passed.
+    fn on_time(&mut self, now: Instant) -> Result<(), WriteError> {
+        if self.close_due().is_some_and(|d| now >= d) {
             self.flush()?;
             self.close()?;
+        } else if self.flush_due().is_some_and(|d| now >= d) {
+            self.flush()?;
         }
         Ok(())
     }
@@ -323,6 +391,9 @@ impl<R: Row> TableWriter<R> {
 }
 
 pub struct ParquetSink {
+    dir: PathBuf,
+    props: WriterProperties,
+    sink: String,
     positions: TableWriter<Position>,
     windows: TableWriter<Window>,
     predictions: TableWriter<Prediction>,
@@ -343,12 +414,11 @@ impl ParquetSink {
         .unwrap_or_else(|| Instant::now() + Duration::from_secs(3600))
     }
 
-    fn rotate(&mut self) -> Result<(), WriteError> {
-        let now = Instant::now();
-        self.positions.rotate_if_due(now)?;
-        self.windows.rotate_if_due(now)?;
-        self.predictions.rotate_if_due(now)?;
-        self.scores.rotate_if_due(now)
+    fn on_time(&mut self, now: Instant) -> Result<(), WriteError> {
+        self.positions.on_time(now)?;
+        self.windows.on_time(now)?;
+        self.predictions.on_time(now)?;
+        self.scores.on_time(now)
     }
 
     fn finish(&mut self) -> Result<(), WriteError> {
@@ -357,6 +427,113 @@ impl ParquetSink {
         self.predictions.finish()?;
         self.scores.finish()
     }
+}
+
+/// How a journal's name ends: `.part-….parquet` + this.
+const JOURNAL: &str = ".arrows";
+
+/// One file recovered from its journal.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recovered {
+    /// The Parquet file written (or found already complete).
+    pub path: PathBuf,
+    /// Rows it holds from the journal.
+    pub rows: usize,
+    /// The journal ended inside a batch (rows after its last complete batch were lost).
+    pub torn: bool,
+}
+
+/// The sink id in a journal's file name `.part-<start>-<sink>-<n>.parquet.arrows`.
+fn sink_of(journal_name: &str) -> Option<&str> {
+    let stem = journal_name
+        .strip_prefix(".part-")?
+        .strip_suffix(JOURNAL)?
+        .strip_suffix(".parquet")?;
+    let (_, rest) = stem.split_once('-')?;
+    Some(rest.rsplit_once('-')?.0)
+}
+
+/// Converts every journal left under `dir` (each table's `date=` folders), or only those of
+/// sink `only`, into the Parquet file it stood for, and removes it and the unfinished `.tmp`.
+/// Run it when no sink is writing to `dir`: a running sink's journals are still growing.
+pub fn recover(
+    dir: &Path,
+    only: Option<&str>,
+    props: &WriterProperties,
+) -> Result<Vec<Recovered>, WriteError> {
+    let mut out = Vec::new();
+    let io_err = |p: &Path, e: std::io::Error| WriteError {
+        path: p.to_path_buf(),
+        why: e.to_string(),
+    };
+    let Ok(tables) = std::fs::read_dir(dir) else {
+        return Ok(out);
+    };
+    let mut journals = Vec::new();
+    for table in tables.flatten().filter(|e| e.path().is_dir()) {
+        let days = std::fs::read_dir(table.path()).map_err(|e| io_err(&table.path(), e))?;
+        for day in days.flatten().filter(|e| e.path().is_dir()) {
+            let files = std::fs::read_dir(day.path()).map_err(|e| io_err(&day.path(), e))?;
+            for f in files.flatten() {
+                let name = f.file_name().to_string_lossy().into_owned();
+                let Some(sink) = sink_of(&name) else {
+                    continue;
+                };
+                if only.is_none_or(|o| o == sink) {
+                    journals.push(f.path());
+                }
+            }
+        }
+    }
+    journals.sort();
+    for j in journals {
+        out.push(recover_one(&j, props)?);
+    }
+    Ok(out)
+}
+
+fn recover_one(journal_path: &Path, props: &WriterProperties) -> Result<Recovered, WriteError> {
+    let err = |p: &Path, e: &dyn std::fmt::Display| WriteError {
+        path: p.to_path_buf(),
+        why: e.to_string(),
+    };
+    let name = journal_path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let base = name
+        .strip_prefix('.')
+        .and_then(|n| n.strip_suffix(JOURNAL))
+        .ok_or_else(|| err(journal_path, &"not a journal's name"))?;
+    let dir = journal_path.parent().unwrap_or(Path::new("."));
+    let path = dir.join(base);
+    let tmp = dir.join(format!(".{base}.tmp"));
+    let got = journal::read(journal_path)?;
+    let rows = got.rows();
+    // A Parquet file already complete means the sink died between closing it and removing the
+    // journal: the file is the truth.
+    if !path.exists() && rows > 0 {
+        if let Some(schema) = &got.schema {
+            let file = File::create(&tmp).map_err(|e| err(&tmp, &e))?;
+            let mut w = ArrowWriter::try_new(file, schema.clone(), Some(props.clone()))
+                .map_err(|e| err(&tmp, &e))?;
+            for b in &got.batches {
+                w.write(b).map_err(|e| err(&tmp, &e))?;
+            }
+            let file = w.into_inner().map_err(|e| err(&tmp, &e))?;
+            file.sync_all().map_err(|e| err(&tmp, &e))?;
+            std::fs::rename(&tmp, &path).map_err(|e| err(&path, &e))?;
+        }
+    }
+    if tmp.exists() {
+        std::fs::remove_file(&tmp).map_err(|e| err(&tmp, &e))?;
+    }
+    std::fs::remove_file(journal_path).map_err(|e| err(journal_path, &e))?;
+    Ok(Recovered {
+        path,
+        rows,
+        torn: got.torn,
+    })
 }
 
 fn decode_into<M: Data + Row>(
@@ -376,8 +553,19 @@ fn decode_into<M: Data + Row>(
 impl Component for ParquetSink {
     fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
         let result = (|| -> Result<(), WriteError> {
+            // What this sink's previous run journaled and could not close.
+            for r in recover(&self.dir, Some(&self.sink), &self.props)? {
+                info!(file = %r.path.display(), rows = r.rows, torn = r.torn, "recovered a killed run's file");
+            }
             loop {
-                match io.recv_until(self.deadline()) {
+                let deadline = self.deadline();
+                if Instant::now() >= deadline {
+                    // Checked between messages too: a queue that never empties must not hold
+                    // rows back from the journal.
+                    self.on_time(Instant::now())?;
+                    continue;
+                }
+                match io.recv_until(deadline) {
                     Recv::Msg(m) => match io.input_topic(m.input).cloned() {
                         Some(Topic::Position) => decode_into(io, &mut self.positions, m.payload)?,
                         Some(Topic::Window) => decode_into(io, &mut self.windows, m.payload)?,
@@ -387,7 +575,7 @@ impl Component for ParquetSink {
                         Some(Topic::Score) => decode_into(io, &mut self.scores, m.payload)?,
                         None => {}
                     },
-                    Recv::Timeout => self.rotate()?,
+                    Recv::Timeout => self.on_time(Instant::now())?,
                     Recv::End => return Ok(()),
                 }
             }
@@ -540,6 +728,7 @@ mod tests {
             max_age,
             batch_rows: 7,
             zstd_level: 3,
+            flush_every: 3600.0,
         };
         TableWriter::new(
             dir.join(Position::TABLE),
@@ -605,12 +794,82 @@ mod tests {
         let mut w = writer(dir.path(), 1_000_000, 0.5);
         w.push(pos(0, 0)).unwrap();
         let due = w.deadline().unwrap();
-        w.rotate_if_due(due - Duration::from_millis(1)).unwrap();
+        w.on_time(due - Duration::from_millis(1)).unwrap();
         assert!(w.closed.is_empty(), "rotated before max_age");
-        w.rotate_if_due(due).unwrap();
+        w.on_time(due).unwrap();
         assert_eq!(w.closed.len(), 1);
         assert_eq!(w.deadline(), None);
         let rows: Vec<Position> = read_table(dir.path()).unwrap();
         assert_eq!(rows.len(), 1);
+    }
+
+    /// A writer that dies without closing (as under SIGKILL) leaves its journal; recovery turns
+    /// it into the Parquet file with every flushed row, and leaves nothing hidden behind.
+    #[test]
+    fn a_killed_writers_flushed_rows_are_recovered_into_parquet() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = writer(dir.path(), 1_000_000, 3600.0);
+        w.cfg.flush_every = 0.5;
+        let day = 1_700_000_000_000_000_000;
+        for i in 0..5 {
+            w.push(pos(i, day)).unwrap();
+        }
+        let due = w.flush_due().unwrap();
+        assert_eq!(w.deadline(), Some(due));
+        w.on_time(due - Duration::from_millis(1)).unwrap();
+        assert_eq!(w.rows, 0, "flushed before flush_every");
+        w.on_time(due).unwrap();
+        assert_eq!(w.rows, 5);
+        for i in 5..13 {
+            w.push(pos(i, day)).unwrap(); // batch_rows = 7: 5..=11 are flushed, 12 stays buffered
+        }
+        drop(w);
+        let table = dir.path().join("position/date=2023-11-14");
+        let hidden = |d: &Path| {
+            std::fs::read_dir(d)
+                .unwrap()
+                .flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+                .count()
+        };
+        assert_eq!(hidden(&table), 2, "the unfinished .tmp and its journal");
+        assert!(
+            !read_table::<Position>(dir.path()).is_ok_and(|r| !r.is_empty()),
+            "no Parquet file is complete yet"
+        );
+        let props = WriterProperties::builder().build();
+        // Another sink's leftovers are not this sink's to recover.
+        assert!(
+            recover(dir.path(), Some("other"), &props)
+                .unwrap()
+                .is_empty()
+        );
+        let got = recover(dir.path(), Some("sink"), &props).unwrap();
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].rows, 12);
+        assert!(!got[0].torn);
+        assert_eq!(hidden(&table), 0);
+        let mut seqs: Vec<u64> = read_table::<Position>(dir.path())
+            .unwrap()
+            .iter()
+            .map(|p| p.seq)
+            .collect();
+        seqs.sort();
+        assert_eq!(seqs, (0..12).collect::<Vec<_>>());
+        assert!(recover(dir.path(), None, &props).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_journals_name_tells_its_sink() {
+        assert_eq!(
+            sink_of(".part-17-parquet-00003.parquet.arrows"),
+            Some("parquet")
+        );
+        assert_eq!(
+            sink_of(".part-17-my-sink-00003.parquet.arrows"),
+            Some("my-sink")
+        );
+        assert_eq!(sink_of(".part-17-parquet-00003.parquet.tmp"), None);
+        assert_eq!(sink_of("part-17-parquet-00003.parquet"), None);
     }
 }

@@ -21,4 +21,5 @@ mod ops_behaviour;
 mod peer_python;
 mod shipped_models;
 mod shm_recovery;
+mod sink_crash;
 mod startup_routes;
