@@ -2,9 +2,10 @@
 //!
 //! | what | key expression |
 //! |---|---|
-//! | a message about one vehicle | `touchdown/<site>/<topic>/<vehicle>` |
-//! | end of stream of one producer | `touchdown/<site>/<topic>` (the topic's root) |
-//! | a subscription to a topic | `touchdown/<site>/<topic>/**` (matches the root too) |
+//! | a message about one vehicle, for the pipeline's own consumers | `touchdown/<site>/@pipe/<topic>/<vehicle>` |
+//! | end of stream of one producer | `touchdown/<site>/@pipe/<topic>` (the topic's pipeline root) |
+//! | a component's subscription to a topic | `touchdown/<site>/@pipe/<topic>/**` (matches the root too) |
+//! | the same message and end of stream, for applications | `touchdown/<site>/<topic>/<vehicle>`, `touchdown/<site>/<topic>` |
 //! | a component's liveliness token | `touchdown/<site>/health/<component>` |
 //! | a component's counters, every second | `touchdown/<site>/stats/<component>` |
 //! | a start-up probe of one producer | `touchdown/<site>/<topic>` (the root, encoding `touchdown.probe.v1`) |
@@ -15,6 +16,13 @@
 //! `<topic>` is `position`, `window`, `prediction/<model>` or `score`. Keeping end-of-stream on the
 //! topic's root means one subscription, and so one ordered queue, carries both the data and
 //! the end of it.
+//!
+//! Two lanes, because zenoh's congestion control belongs to a publication, not to a
+//! subscriber: on a blocking publication any subscriber, however slow, holds the publisher.
+//! The pipeline's lane (`@pipe`) blocks and is credited: nothing the pipeline keeps is lost. The
+//! applications' lane (the documented keys) drops when a client's link is full, so no client
+//! can slow the site. `@pipe` is a verbatim chunk: no wildcard matches it, so an application's
+//! `touchdown/<site>/**` never lands on the pipeline's lane.
 
 use std::fmt;
 use std::str::FromStr;
@@ -23,6 +31,9 @@ use crate::core::msg::{MsgError, validate_id};
 
 /// Key prefix of everything touchdown publishes.
 pub const PREFIX: &str = "touchdown";
+
+/// The verbatim key chunk of the pipeline's own lane.
+pub const PIPE: &str = "@pipe";
 
 /// What a topic carries.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -62,6 +73,27 @@ impl Topic {
     /// Vehicle id from a data key of this topic, `None` for the root (end of stream).
     pub fn vehicle_of<'k>(&self, site: &str, key: &'k str) -> Option<&'k str> {
         let root = self.root(site);
+        key.strip_prefix(root.as_str())?.strip_prefix('/')
+    }
+
+    /// Key of one vehicle's messages on the pipeline's lane.
+    pub fn pipe_key(&self, site: &str, vehicle: &str) -> String {
+        format!("{PREFIX}/{site}/{PIPE}/{self}/{vehicle}")
+    }
+
+    /// Root key on the pipeline's lane: end of stream and start-up probes.
+    pub fn pipe_root(&self, site: &str) -> String {
+        format!("{PREFIX}/{site}/{PIPE}/{self}")
+    }
+
+    /// A component's subscription: every vehicle and the root, on the pipeline's lane.
+    pub fn pipe_subscription(&self, site: &str) -> String {
+        format!("{PREFIX}/{site}/{PIPE}/{self}/**")
+    }
+
+    /// Vehicle id from a pipeline-lane data key, `None` for its root.
+    pub fn pipe_vehicle_of<'k>(&self, site: &str, key: &'k str) -> Option<&'k str> {
+        let root = self.pipe_root(site);
         key.strip_prefix(root.as_str())?.strip_prefix('/')
     }
 }
@@ -183,6 +215,27 @@ mod tests {
         );
         assert_eq!(t.vehicle_of("pad1", "touchdown/pad1/prediction/cv"), None);
         assert_eq!(Topic::Position.key("s", "v"), "touchdown/s/position/v");
+        assert_eq!(
+            t.pipe_key("pad1", "uas7"),
+            "touchdown/pad1/@pipe/prediction/cv/uas7"
+        );
+        assert_eq!(t.pipe_root("pad1"), "touchdown/pad1/@pipe/prediction/cv");
+        assert_eq!(
+            t.pipe_subscription("pad1"),
+            "touchdown/pad1/@pipe/prediction/cv/**"
+        );
+        assert_eq!(
+            t.pipe_vehicle_of("pad1", "touchdown/pad1/@pipe/prediction/cv/uas7"),
+            Some("uas7")
+        );
+        assert_eq!(
+            t.pipe_vehicle_of("pad1", "touchdown/pad1/prediction/cv/uas7"),
+            None
+        );
+        assert_eq!(
+            t.pipe_vehicle_of("pad1", "touchdown/pad1/@pipe/prediction/cv"),
+            None
+        );
         assert_eq!(health_key("s", "win"), "touchdown/s/health/win");
         assert_eq!(stats_key("s", "win"), "touchdown/s/stats/win");
         assert_eq!(stats_all("s"), "touchdown/s/stats/*");

@@ -1,7 +1,11 @@
 //! zenoh backend: one session per process; JSON with the schema id in each sample's encoding
 //! (`application/json;<schema id>`, the documented wire format of `schemas/wire/`).
 //!
-//! Publications are reliable with blocking congestion control. A subscription's callback never
+//! Every message goes out on two lanes ([`super::topic`]): the pipeline's (`@pipe`), reliable
+//! with blocking congestion control and credit, which components subscribe to, and the
+//! applications' (the documented keys), reliable but dropped toward a client whose link is full,
+//! so that no application can hold the site. zenoh sends the second copy only where an
+//! application subscribes. A subscription's callback never
 //! blocks zenoh (it runs on the link's receive task, and a client has one link: see
 //! [`super::credit`]); a forwarding thread moves deliveries into the component's queue and
 //! grants the producers credit as it does, so a slow consumer slows its producers down instead
@@ -208,7 +212,7 @@ impl Bus for ZenohBus {
         input: usize,
         queue: flume::Sender<Delivery>,
     ) -> Result<Declared, BusError> {
-        let key = topic.subscription(&self.site);
+        let key = topic.pipe_subscription(&self.site);
         let probe = encoding_of::<Probe>();
         let eos = encoding_of::<EndOfStream>();
         let (answer, site, consumer_id, topic) = (
@@ -254,7 +258,7 @@ impl Bus for ZenohBus {
                     }
                     return;
                 }
-                if let Some(vehicle) = topic.vehicle_of(&site, sample.key_expr().as_str()) {
+                if let Some(vehicle) = topic.pipe_vehicle_of(&site, sample.key_expr().as_str()) {
                     // Applications' samples carry no producer: they are never counted.
                     let producer = sample
                         .attachment()
@@ -436,7 +440,7 @@ impl Bus for ZenohBus {
         }
         let key = topic::ready_all(&self.site, producer);
         let answers = declare_handshake(&self.session, key, "probe answer subscriber")?;
-        let root = topic.root(&self.site);
+        let root = topic.pipe_root(&self.site);
         let probe = Probe {
             probe_from: producer.to_string(),
         }
@@ -635,12 +639,19 @@ struct Output {
     site: String,
     topic: Topic,
     encoding: Encoding,
-    publishers: HashMap<String, Publisher<'static>>,
+    /// Per vehicle, its publishers on the pipeline's lane and the applications'.
+    publishers: HashMap<String, Lanes>,
     /// The producer its samples name (in the attachment), for its consumers' credit.
     producer: Option<String>,
     /// Its consumers' credit; `None` when nobody is waited for.
     gate: Option<Arc<Gate>>,
     _declared: Vec<Declared>,
+}
+
+/// One vehicle's publishers.
+struct Lanes {
+    pipe: Publisher<'static>,
+    apps: Publisher<'static>,
 }
 
 /// Keep at most this many per-vehicle publishers declared; beyond it, the cache is cleared.
@@ -656,50 +667,71 @@ impl Publish for Output {
             if self.publishers.len() >= MAX_PUBLISHERS {
                 self.publishers.clear();
             }
-            let key = self.topic.key(&self.site, vehicle);
-            let p = self
-                .session
-                .declare_publisher(key.clone())
-                .encoding(self.encoding.clone())
-                .congestion_control(CongestionControl::Block)
-                .wait()
-                .map_err(|e| BusError::Declare {
-                    what: "publisher",
-                    key,
-                    why: e.to_string(),
-                })?;
-            self.publishers.insert(vehicle.to_string(), p);
+            let declare = |key: String, cc: CongestionControl| {
+                self.session
+                    .declare_publisher(key.clone())
+                    .encoding(self.encoding.clone())
+                    .congestion_control(cc)
+                    .wait()
+                    .map_err(|e| BusError::Declare {
+                        what: "publisher",
+                        key,
+                        why: e.to_string(),
+                    })
+            };
+            let lanes = Lanes {
+                pipe: declare(
+                    self.topic.pipe_key(&self.site, vehicle),
+                    CongestionControl::Block,
+                )?,
+                apps: declare(self.topic.key(&self.site, vehicle), CongestionControl::Drop)?,
+            };
+            self.publishers.insert(vehicle.to_string(), lanes);
         }
         if let (Some(gate), Some(producer)) = (&self.gate, &self.producer) {
             gate.acquire(producer);
         }
-        let p = &self.publishers[vehicle];
-        let put = p.put(msg.encode());
+        let lanes = &self.publishers[vehicle];
+        // One encoding, shared by both puts (ZBytes clones share the buffer).
+        let payload = zenoh::bytes::ZBytes::from(msg.encode());
+        let put = lanes.pipe.put(payload.clone());
         let put = match &self.producer {
             Some(producer) => put.attachment(producer.as_bytes().to_vec()),
             None => put,
         };
-        put.wait().map_err(|e| BusError::Put {
+        let failed = |p: &Publisher<'static>, e: zenoh::Error| BusError::Put {
             key: p.key_expr().to_string(),
             why: e.to_string(),
-        })
+        };
+        put.wait().map_err(|e| failed(&lanes.pipe, e))?;
+        lanes
+            .apps
+            .put(payload)
+            .wait()
+            .map_err(|e| failed(&lanes.apps, e))
     }
 
     /// Publishes end of stream for `producer` on the topic's root.
     fn end(&mut self, producer: &str) -> Result<(), BusError> {
-        let key = self.topic.root(&self.site);
         let msg = EndOfStream {
             producer: producer.to_string(),
-        };
-        self.session
-            .put(key.clone(), msg.encode())
-            .encoding(encoding_of::<EndOfStream>())
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .map_err(|e| BusError::Put {
-                key,
-                why: e.to_string(),
-            })
+        }
+        .encode();
+        for (key, cc) in [
+            (self.topic.pipe_root(&self.site), CongestionControl::Block),
+            (self.topic.root(&self.site), CongestionControl::Drop),
+        ] {
+            self.session
+                .put(key.clone(), msg.clone())
+                .encoding(encoding_of::<EndOfStream>())
+                .congestion_control(cc)
+                .wait()
+                .map_err(|e| BusError::Put {
+                    key,
+                    why: e.to_string(),
+                })?;
+        }
+        Ok(())
     }
 }
 

@@ -345,6 +345,31 @@ pub enum BenchCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Window-to-prediction latency of a pipeline (its Parquet rows) without an application,
+    /// with one whose callback takes --delay-ms a sample, and with one whose callback never
+    /// returns, side by side in one run; every case must keep the same rows.
+    SlowClient {
+        #[arg(long, default_value = "pipelines/demo.toml")]
+        pipeline: PathBuf,
+        #[arg(long, default_value_t = 4.0)]
+        speed: f64,
+        #[arg(long, default_value_t = 20.0)]
+        delay_ms: f64,
+        #[arg(
+            long,
+            value_enum,
+            value_delimiter = ',',
+            default_value = "none,slow,stuck"
+        )]
+        cases: Vec<touchdown::offline::bench_slow_client::Case>,
+        /// The `touchdown` that runs the pipeline (default: this one), to measure another build.
+        #[arg(long)]
+        bin: Option<PathBuf>,
+        #[arg(long, default_value = "out/bench-slow-client")]
+        out: PathBuf,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Positions per second the mavlink source takes from loopback UDP, lost and CPU, at each
     /// target rate (median of --repeat runs each).
     Mavlink {

@@ -40,6 +40,23 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             },
             json.as_deref(),
         ),
+        BenchCommand::SlowClient {
+            pipeline,
+            speed,
+            delay_ms,
+            cases,
+            bin,
+            out,
+            json,
+        } => bench_slow_client(
+            &pipeline,
+            speed,
+            delay_ms,
+            &cases,
+            bin,
+            out,
+            json.as_deref(),
+        ),
         BenchCommand::Mavlink {
             rates,
             seconds,
@@ -68,6 +85,73 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             python,
         } => bench_gmr(&model, &data, &batch, repeat, python.as_deref()),
     }
+}
+
+fn bench_slow_client(
+    pipeline: &Path,
+    speed: f64,
+    delay_ms: f64,
+    cases: &[touchdown::offline::bench_slow_client::Case],
+    bin: Option<std::path::PathBuf>,
+    out: std::path::PathBuf,
+    json: Option<&Path>,
+) -> Result<()> {
+    use touchdown::offline::bench_slow_client::{SlowClientBench, run};
+    use touchdown::pipeline::{Pipeline, Role};
+    anyhow::ensure!(
+        delay_ms >= 0.0 && delay_ms.is_finite(),
+        "--delay-ms must be >= 0"
+    );
+    let p = Pipeline::load(pipeline, &[])?;
+    let sink = p
+        .components
+        .iter()
+        .find(|e| e.role == Role::Sink && e.type_name == "parquet")
+        .with_context(|| format!("{} has no parquet sink", pipeline.display()))?;
+    let b = SlowClientBench {
+        exe: match bin {
+            Some(b) => b,
+            None => std::env::current_exe()?,
+        },
+        pipeline: pipeline.to_path_buf(),
+        site: p.site.clone(),
+        sink: sink.id.clone(),
+        speed,
+        delay: std::time::Duration::from_secs_f64(delay_ms / 1000.0),
+        out,
+    };
+    let results = run(&b, cases)?;
+    println!(
+        "{} at replay.speed={speed}, an application on touchdown/{}/prediction/** (slow: {delay_ms} ms a sample; stuck: never returns); latency = predicted_ns - window_created_ns from Parquet\n",
+        pipeline.display(),
+        p.site
+    );
+    println!(
+        "| application | model | predictions | p50 ms | p99 ms | max ms | client got | pipeline s |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for r in &results {
+        for l in &r.latency {
+            println!(
+                "| {:?} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {:.1} |",
+                r.case,
+                l.model,
+                l.predictions,
+                l.p50_ms,
+                l.p99_ms,
+                l.max_ms,
+                r.client_received.map_or("-".to_string(), |n| n.to_string()),
+                r.seconds
+            );
+        }
+    }
+    if let Some(first) = results.first() {
+        println!("\nrows in every case: {:?}", first.rows);
+    }
+    if let Some(path) = json {
+        std::fs::write(path, serde_json::to_string_pretty(&results)?)?;
+    }
+    Ok(())
 }
 
 fn bench_bus(b: touchdown::offline::bench_bus::BusBench, json: Option<&Path>) -> Result<()> {

@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod bench_bus;
 pub mod bench_mavlink;
+pub mod bench_slow_client;
 pub mod eval;
 pub mod fit_gmr;
 pub mod labelled;

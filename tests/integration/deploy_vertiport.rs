@@ -375,7 +375,7 @@ fn a_secured_site_admits_its_own_and_refuses_everyone_else() {
         "--as",
         "none",
         "--put",
-        "touchdown/vertiport/position/intruder",
+        "touchdown/vertiport/@pipe/position/intruder",
         "--count",
         "50",
     ]);
@@ -396,7 +396,7 @@ fn a_secured_site_admits_its_own_and_refuses_everyone_else() {
         "--password-file",
         &file("certs/pad.password"),
         "--put",
-        "touchdown/vertiport/position/intruder",
+        "touchdown/vertiport/@pipe/position/intruder",
         "--count",
         "50",
     ]);
@@ -433,7 +433,7 @@ fn a_secured_site_admits_its_own_and_refuses_everyone_else() {
         "--password-file",
         &file("certs/guest.password"),
         "--put",
-        "touchdown/vertiport/position/intruder",
+        "touchdown/vertiport/@pipe/position/intruder",
         "--count",
         "50",
         "--publisher",
@@ -497,6 +497,29 @@ fn a_secured_site_admits_its_own_and_refuses_everyone_else() {
         let a: Vec<&str> = guest_args.iter().map(String::as_str).collect();
         probe(&a)
     });
+    // The application may read the documented keys only: on the pipeline's lane it would
+    // hold the site.
+    let app_pipe_args = [
+        "--connect",
+        &apps_ep,
+        "--ca",
+        ca,
+        "--as",
+        "user",
+        "--user",
+        "app",
+        "--password-file",
+        &file("certs/app.password"),
+        "--subscribe",
+        "touchdown/vertiport/@pipe/prediction/**",
+        "--seconds",
+        "20",
+    ]
+    .map(str::to_string);
+    let app_pipe = std::thread::spawn(move || {
+        let a: Vec<&str> = app_pipe_args.iter().map(String::as_str).collect();
+        probe(&a)
+    });
     let mut pad = host("pad");
 
     let st = app.wait_or(RUN, "the application");
@@ -512,6 +535,12 @@ fn a_secured_site_admits_its_own_and_refuses_everyone_else() {
     assert_eq!(
         guest_sub["received"], 0,
         "the guest heard the site: {guest_sub}"
+    );
+    let app_pipe = app_pipe.join().unwrap();
+    assert_eq!(app_pipe["opened"], true, "{app_pipe}");
+    assert_eq!(
+        app_pipe["received"], 0,
+        "the application heard the pipeline's lane: {app_pipe}"
     );
     for (name, g) in [
         ("pad", &mut pad),

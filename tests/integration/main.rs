@@ -22,4 +22,5 @@ mod peer_python;
 mod shipped_models;
 mod shm_recovery;
 mod sink_crash;
+mod slow_client;
 mod startup_routes;

@@ -6,7 +6,11 @@
 //! point k is compared with the grid point at `t_last + k·dt`. A prediction whose 10 future grid
 //! points do not all exist (the flight ended, a gap restarted the track) is counted as
 //! `incomplete`, not used; one whose window is not in the window table is counted `orphan`.
+//! Windows are matched by (vehicle, seq, t_last_ns): a restarted window stage numbers from 0
+//! again, but its windows end at other times. What was lost is counted by sequence numbers
+//! ([`losses`]), and per model the windows it never answered.
 
+pub mod losses;
 pub mod plot;
 pub mod render;
 
@@ -26,6 +30,8 @@ pub struct ModelErrors {
     pub evaluated: usize,
     pub incomplete: usize,
     pub orphan: usize,
+    /// Windows in the window table this model has no prediction for.
+    pub unanswered: usize,
     /// Per point k = 1..10: the distance of prediction and truth, one value per evaluated prediction.
     #[serde(skip)]
     pub errors: Vec<Vec<f64>>,
@@ -52,6 +58,8 @@ pub struct Report {
     pub examples: Vec<Example>,
     /// Discriminator scores per scored model (and `truth`), if a score table exists.
     pub scores: Vec<(String, MeanStd)>,
+    /// Lost positions and windows, by sequence number.
+    pub losses: Vec<losses::SeqLosses>,
 }
 
 /// Resampled truth of one vehicle at one (dt, max_gap): grid time → point.
@@ -105,6 +113,7 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
                 evaluated: 0,
                 incomplete: 0,
                 orphan: 0,
+                unanswered: 0,
                 errors: vec![Vec::new(); HORIZON],
                 per_point: Vec::new(),
                 ade: MeanStd::of(&[]),
@@ -174,6 +183,33 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
             e.predicted.insert(pr.model.clone(), pr.points);
         }
     }
+    let mut answered: HashMap<&str, std::collections::HashSet<(&str, u64, i64)>> = HashMap::new();
+    for pr in &predictions {
+        if window_of.contains_key(&(pr.vehicle.as_str(), pr.window_seq, pr.t_last_ns)) {
+            answered.entry(pr.model.as_str()).or_default().insert((
+                pr.vehicle.as_str(),
+                pr.window_seq,
+                pr.t_last_ns,
+            ));
+        }
+    }
+    for m in models.values_mut() {
+        m.unanswered = window_of.len() - answered.get(m.model.as_str()).map_or(0, |a| a.len());
+    }
+    let losses = vec![
+        losses::losses(
+            Position::TABLE,
+            positions
+                .iter()
+                .map(|p| ((p.source.as_str(), p.vehicle.as_str()), p.recv_ns, p.seq)),
+        ),
+        losses::losses(
+            Window::TABLE,
+            windows
+                .iter()
+                .map(|w| (w.vehicle.as_str(), w.created_ns, w.seq)),
+        ),
+    ];
     let models = models
         .into_values()
         .map(|mut m| {
@@ -198,6 +234,7 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
         .collect();
     Ok(Report {
         scores,
+        losses,
         dir: dir.to_path_buf(),
         positions: positions.len(),
         windows: windows.len(),

@@ -49,7 +49,7 @@ impl Table<'_> {
 
 pub fn render(r: &Report, format: Format) -> String {
     match format {
-        Format::Markdown => markdown(r) + &scores_markdown(r),
+        Format::Markdown => markdown(r) + &losses_markdown(r) + &scores_markdown(r),
         Format::Csv => csv(r),
         Format::Json => json(r),
     }
@@ -97,11 +97,12 @@ fn markdown(r: &Report) -> String {
     s.push_str(&"---|".repeat(r.models.len()));
     s.push('\n');
     type Count = fn(&super::ModelErrors) -> usize;
-    let counts: [(&str, Count); 4] = [
+    let counts: [(&str, Count); 5] = [
         ("predictions", |m| m.predictions),
         ("evaluated", |m| m.evaluated),
         ("incomplete future", |m| m.incomplete),
         ("window missing", |m| m.orphan),
+        ("windows unanswered", |m| m.unanswered),
     ];
     for (label, f) in counts {
         let _ = write!(s, "| {label} |");
@@ -109,6 +110,20 @@ fn markdown(r: &Report) -> String {
             let _ = write!(s, " {} |", f(m));
         }
         s.push('\n');
+    }
+    s
+}
+
+fn losses_markdown(r: &Report) -> String {
+    let mut s = String::from(
+        "\nLost, by sequence number (a run is one producer's numbering from 0; more runs than streams: a producer restarted):\n\n| table | rows | streams | runs | missing | gaps | duplicates |\n|---|---|---|---|---|---|---|\n",
+    );
+    for l in &r.losses {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            l.table, l.rows, l.streams, l.runs, l.missing, l.gaps, l.duplicates
+        );
     }
     s
 }
@@ -156,6 +171,7 @@ fn json(r: &Report) -> String {
         "positions": r.positions,
         "windows": r.windows,
         "models": r.models,
+        "losses": r.losses,
         "scores": r.scores.iter().map(|(m, v)| serde_json::json!({"scored": m, "score": v})).collect::<Vec<_>>(),
     });
     serde_json::to_string_pretty(&v).unwrap_or_default() + "\n"
