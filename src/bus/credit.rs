@@ -6,8 +6,9 @@
 //! no liveliness tokens, no probe answers, no receipts; and the router closes a link it cannot
 //! write to for 5 s. So callbacks never block; each subscription hands its deliveries to a
 //! forwarding thread, and the wait moves to the producer:
-//! - the consumer counts each producer's messages as they enter its component's queue and
-//!   publishes the running count every [`ack_every`] messages on `credit/<producer>/<consumer>`,
+//! - the producer numbers its messages (1, 2, …, in each sample's attachment, beside its name);
+//! - the consumer notes the number of each producer's latest message as it enters its
+//!   component's queue and publishes it every [`ack_every`] messages on `credit/<producer>/<consumer>`,
 //!   and whatever it has not told yet once nothing has arrived for [`IDLE_FLUSH`] (so a
 //!   producer whose window is smaller than the consumer's interval, another `bus.queue`, is
 //!   never left waiting);
@@ -16,15 +17,18 @@
 //!
 //! So at most one window per producer and consumer is ever in flight or in a forwarding thread,
 //! and a slow consumer slows its producers down, as with blocking callbacks. A consumer that
-//! disappears (its liveliness token is gone) is not waited for until it is back; a consumer
-//! that restarts (a new `instance` in its credits) starts a new count.
+//! disappears (its liveliness token is gone: killed, or cut off with its router) is not waited
+//! for until it is back, and what was sent meanwhile is not waited for after. Credit is a
+//! message number, not a count of what arrived, so messages lost on the way do not stay
+//! outstanding: the next credit names the last message the consumer got (after a restart too,
+//! with a new `instance`).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::{Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-/// One consumer's credit message: its instance (new at each subscription) and how many of the
-/// producer's messages it has taken so far.
+/// One consumer's credit message: its instance (new at each subscription) and the number of
+/// the producer's latest message it has taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Credit {
     pub instance: u64,
@@ -76,6 +80,8 @@ impl Link {
 #[derive(Debug)]
 pub struct Gate {
     window: u64,
+    /// The number of the last message sent (each consumer's `sent` too).
+    numbered: std::sync::atomic::AtomicU64,
     links: Mutex<BTreeMap<String, Link>>,
     changed: Condvar,
 }
@@ -100,6 +106,7 @@ impl Gate {
             .collect();
         Self {
             window: window.max(1) as u64,
+            numbered: std::sync::atomic::AtomicU64::new(0),
             links: Mutex::new(links),
             changed: Condvar::new(),
         }
@@ -124,8 +131,8 @@ impl Gate {
     }
 
     /// Waits until every live consumer has room for one more message, then counts it as sent
-    /// to each. `producer` names the wait in the log.
-    pub fn acquire(&self, producer: &str) {
+    /// to each; returns its number. `producer` names the wait in the log.
+    pub fn acquire(&self, producer: &str) -> u64 {
         let mut links = self.lock();
         let mut warn_at = Instant::now() + WARN_EVERY;
         loop {
@@ -146,6 +153,10 @@ impl Gate {
         for l in links.values_mut() {
             l.sent += 1;
         }
+        // Numbered under the lock: numbers follow the order of the puts.
+        self.numbered
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            + 1
     }
 
     /// A consumer's credit arrived. Credits of unknown consumers (applications, which are
@@ -158,16 +169,17 @@ impl Gate {
         match l.instance {
             Some(i) if i == credit.instance => l.taken = l.taken.max(credit.taken),
             Some(_) => {
-                // A restarted consumer counts from its own start: what it missed is not
-                // outstanding any more.
+                // A restarted consumer: its credit names the last message it got, so what it
+                // missed is not outstanding any more.
                 tracing::info!(consumer, "consumer restarted; its credit starts again");
                 l.instance = Some(credit.instance);
-                l.sent = credit.taken;
-                l.taken = credit.taken;
+                // Numbers are the producer's: never back (what it sent meanwhile was
+                // forgiven when the consumer came back).
+                l.taken = l.taken.max(credit.taken);
             }
             None => {
                 l.instance = Some(credit.instance);
-                l.taken = credit.taken;
+                l.taken = l.taken.max(credit.taken);
             }
         }
         drop(links);
@@ -180,7 +192,12 @@ impl Gate {
         if let Some(l) = links.get_mut(consumer)
             && l.alive != alive
         {
-            if !alive {
+            if alive {
+                // Back (reconnected, or restarted): what was sent while it was gone went
+                // nowhere and will never be credited. Waiting for it would hold this producer
+                // for ever, since the consumer gets nothing new to credit.
+                l.taken = l.sent;
+            } else {
                 tracing::warn!(
                     consumer,
                     outstanding = l.outstanding(),
@@ -199,7 +216,8 @@ impl Gate {
     }
 }
 
-/// A consumer's count of one producer's messages, and when to tell it.
+/// Per producer, the number of the latest message a consumer took and the last it told, and
+/// when to tell it.
 #[derive(Debug)]
 pub struct Taken {
     instance: u64,
@@ -216,10 +234,14 @@ impl Taken {
         }
     }
 
-    /// Counts one message of `producer` taken into the queue; the credit to send, when due.
-    pub fn take(&mut self, producer: &str) -> Option<Credit> {
+    /// Notes message `number` of `producer` taken into the queue; the credit to send, when due.
+    pub fn take(&mut self, producer: &str, number: u64) -> Option<Credit> {
         let (taken, told) = self.counts.entry(producer.to_string()).or_default();
-        *taken += 1;
+        if number < *taken {
+            // The producer restarted and numbers from 1 again.
+            *told = 0;
+        }
+        *taken = number;
         if *taken - *told >= self.every {
             *told = *taken;
             return Some(Credit {
@@ -279,18 +301,22 @@ mod tests {
     #[test]
     fn a_consumer_tells_every_quarter_window() {
         let mut t = Taken::new(1, 8);
-        let told: Vec<u64> = (0..9)
-            .filter_map(|_| t.take("p"))
+        let told: Vec<u64> = (1..=9)
+            .filter_map(|n| t.take("p", n))
             .map(|c| c.taken)
             .collect();
         assert_eq!(told, vec![2, 4, 6, 8]);
         // Each producer is counted apart.
-        assert_eq!(t.take("q"), None);
+        assert_eq!(t.take("q", 1), None);
         // What is not told yet goes out on a flush, once.
         let flushed: Vec<(String, u64)> =
             t.flush().into_iter().map(|(p, c)| (p, c.taken)).collect();
         assert_eq!(flushed, vec![("p".to_string(), 9), ("q".to_string(), 1)]);
         assert!(t.flush().is_empty() && !t.untold());
+        // Numbers lost on the way are skipped; a restarted producer numbers from 1 again.
+        assert_eq!(t.take("p", 20).map(|c| c.taken), Some(20));
+        assert_eq!(t.take("p", 1), None);
+        assert_eq!(t.take("p", 2).map(|c| c.taken), Some(2));
     }
 
     /// The producer stops at a full window and goes on when credit arrives, from another thread.
@@ -341,27 +367,41 @@ mod tests {
     #[test]
     fn a_gone_consumer_is_not_waited_for_and_a_restarted_one_starts_again() {
         let gate = Gate::new(&set(&["a"]), 2);
-        gate.acquire("p");
-        gate.acquire("p");
+        assert_eq!(gate.acquire("p"), 1);
+        assert_eq!(gate.acquire("p"), 2);
         gate.alive("a", false);
-        gate.acquire("p"); // would wait forever if "a" were still counted
+        assert_eq!(gate.acquire("p"), 3); // would wait forever if "a" were still counted
         assert_eq!(gate.outstanding("a"), Some(3));
+        // Back: messages 2 and 3 went nowhere; they are not waited for (else the producer,
+        // with a full window, would wait for a consumer that gets nothing to credit).
         gate.alive("a", true);
+        assert_eq!(gate.outstanding("a"), Some(0));
+        // A late credit for message 1 changes nothing; message 4 is outstanding until credited
+        // by number.
         gate.credit(
             "a",
             Credit {
                 instance: 1,
-                taken: 3,
+                taken: 1,
+            },
+        );
+        assert_eq!(gate.acquire("p"), 4);
+        assert_eq!(gate.outstanding("a"), Some(1));
+        gate.credit(
+            "a",
+            Credit {
+                instance: 1,
+                taken: 4,
             },
         );
         assert_eq!(gate.outstanding("a"), Some(0));
-        // Restart: a new instance whose count is smaller than the old one's.
+        // Restart: a new instance, whose first credit names the last message it got.
         gate.acquire("p");
         gate.credit(
             "a",
             Credit {
                 instance: 2,
-                taken: 1,
+                taken: 5,
             },
         );
         assert_eq!(gate.outstanding("a"), Some(0));

@@ -260,9 +260,7 @@ impl Bus for ZenohBus {
                 }
                 if let Some(vehicle) = topic.pipe_vehicle_of(&site, sample.key_expr().as_str()) {
                     // Applications' samples carry no producer: they are never counted.
-                    let producer = sample
-                        .attachment()
-                        .and_then(|a| String::from_utf8(a.to_bytes().into_owned()).ok());
+                    let producer = sample.attachment().and_then(|a| numbered(&a.to_bytes()));
                     // A send fails only once the component has stopped reading; nothing to do then.
                     let _ = handover.send(Handed::Data {
                         delivery: Delivery::Data {
@@ -521,8 +519,8 @@ impl Bus for ZenohBus {
 enum Handed {
     Data {
         delivery: Delivery,
-        /// The producer named in the sample's attachment, which is granted credit for it.
-        producer: Option<String>,
+        /// The producer and message number in the sample's attachment, granted credit for it.
+        producer: Option<(String, u64)>,
     },
     End {
         input: usize,
@@ -561,8 +559,8 @@ impl Forward {
                 if queue.send(delivery).is_err() {
                     return false;
                 }
-                if let Some(p) = producer
-                    && let Some(credit) = self.taken.take(&p)
+                if let Some((p, n)) = producer
+                    && let Some(credit) = self.taken.take(&p, n)
                 {
                     self.grant(&p, credit);
                 }
@@ -620,6 +618,13 @@ impl Forward {
 
 /// A new number for each subscription, so its producers tell a restarted consumer's credit
 /// from the previous one's.
+/// The producer and message number of a pipeline sample's attachment (`<producer> <number>`).
+fn numbered(attachment: &[u8]) -> Option<(String, u64)> {
+    let text = std::str::from_utf8(attachment).ok()?;
+    let (producer, n) = text.rsplit_once(' ')?;
+    Some((producer.to_string(), n.parse().ok()?))
+}
+
 fn rand_instance() -> u64 {
     use std::hash::{BuildHasher, Hasher};
     let mut h = std::collections::hash_map::RandomState::new().build_hasher();
@@ -688,15 +693,16 @@ impl Publish for Output {
             };
             self.publishers.insert(vehicle.to_string(), lanes);
         }
-        if let (Some(gate), Some(producer)) = (&self.gate, &self.producer) {
-            gate.acquire(producer);
-        }
+        let number = match (&self.gate, &self.producer) {
+            (Some(gate), Some(producer)) => Some((producer, gate.acquire(producer))),
+            _ => None,
+        };
         let lanes = &self.publishers[vehicle];
         // One encoding, shared by both puts (ZBytes clones share the buffer).
         let payload = zenoh::bytes::ZBytes::from(msg.encode());
         let put = lanes.pipe.put(payload.clone());
-        let put = match &self.producer {
-            Some(producer) => put.attachment(producer.as_bytes().to_vec()),
+        let put = match number {
+            Some((producer, n)) => put.attachment(format!("{producer} {n}").into_bytes()),
             None => put,
         };
         let failed = |p: &Publisher<'static>, e: zenoh::Error| BusError::Put {

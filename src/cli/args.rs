@@ -370,6 +370,27 @@ pub enum BenchCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// A long run (not part of ./ops/test): the simulator through window, cv and GMR stages and
+    /// the Parquet sink, each its own process through a router, with a slow application
+    /// attached and a stage killed and restarted every --kill-every seconds (seeded); counts,
+    /// latency per minute, each process's memory.
+    Soak {
+        #[arg(long, default_value_t = 100)]
+        vehicles: u32,
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        #[arg(long, default_value_t = 60.0)]
+        kill_every: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The application's time per prediction.
+        #[arg(long, default_value_t = 20.0)]
+        delay_ms: f64,
+        #[arg(long, default_value = "out/bench-soak")]
+        out: PathBuf,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Positions per second the mavlink source takes from loopback UDP, lost and CPU, at each
     /// target rate (median of --repeat runs each).
     Mavlink {

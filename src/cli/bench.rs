@@ -57,6 +57,27 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             out,
             json.as_deref(),
         ),
+        BenchCommand::Soak {
+            vehicles,
+            minutes,
+            kill_every,
+            seed,
+            delay_ms,
+            out,
+            json,
+        } => bench_soak(
+            touchdown::offline::bench_soak::SoakBench {
+                exe: std::env::current_exe()?,
+                root: std::env::current_dir()?,
+                out,
+                vehicles,
+                minutes,
+                kill_every,
+                seed,
+                delay: std::time::Duration::from_secs_f64(delay_ms.max(0.0) / 1000.0),
+            },
+            json.as_deref(),
+        ),
         BenchCommand::Mavlink {
             rates,
             seconds,
@@ -85,6 +106,72 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             python,
         } => bench_gmr(&model, &data, &batch, repeat, python.as_deref()),
     }
+}
+
+fn bench_soak(b: touchdown::offline::bench_soak::SoakBench, json: Option<&Path>) -> Result<()> {
+    anyhow::ensure!(
+        b.root.join("models/gmr-linear/gmr.json").exists(),
+        "run it from the repository (models/gmr-linear is read from there)"
+    );
+    let (vehicles, minutes, every) = (b.vehicles, b.minutes, b.kill_every);
+    let r = touchdown::offline::bench_soak::run(&b)?;
+    println!(
+        "soak: simulate at {vehicles} vehicles (10 fixes/s each) -> window -> cv, gmr -> parquet, each its own process through a router, a slow application attached, a stage SIGKILLed and restarted every {every} s; {minutes} min, {:.0} s with the drain\n",
+        r.seconds
+    );
+    println!(
+        "positions: sent {}, in Parquet {}; windows {}; the application was given {} predictions",
+        r.sent_positions, r.kept_positions, r.windows, r.client_received
+    );
+    println!(
+        "\n| table | rows | streams | runs | missing by sequence gap | gaps | duplicates |\n|---|---|---|---|---|---|---|"
+    );
+    for l in &r.losses {
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            l.table, l.rows, l.streams, l.runs, l.missing, l.gaps, l.duplicates
+        );
+    }
+    println!("\n| model | predictions | windows unanswered |\n|---|---|---|");
+    for (m, n, u) in &r.models {
+        println!("| {m} | {n} | {u} |");
+    }
+    println!("\n| kill at s | stage | produced again after s |\n|---|---|---|");
+    for k in &r.kills {
+        println!(
+            "| {:.0} | {} | {} |",
+            k.at_s,
+            k.stage,
+            k.back_after_s.map_or("-".into(), |s| format!("{s:.2}"))
+        );
+    }
+    println!("\n| minute | model | predictions | p50 ms | p99 ms |\n|---|---|---|---|---|");
+    for m in &r.latency {
+        println!(
+            "| {} | {} | {} | {:.2} | {:.2} |",
+            m.minute, m.model, m.predictions, m.p50_ms, m.p99_ms
+        );
+    }
+    println!(
+        "\n| process | lived s | RSS at 2 min MB | last MB | peak MB | growth 2 min -> end |\n|---|---|---|---|---|---|"
+    );
+    for m in &r.memory {
+        println!(
+            "| {} | {:.0}-{:.0} | {} | {:.1} | {:.1} | {} |",
+            m.process,
+            m.started_s,
+            m.ended_s,
+            m.at_2min_kb
+                .map_or("-".into(), |k| format!("{:.1}", k as f64 / 1024.0)),
+            m.last_kb as f64 / 1024.0,
+            m.peak_kb as f64 / 1024.0,
+            m.growth_pct.map_or("-".into(), |g| format!("{g:+.1}%"))
+        );
+    }
+    if let Some(path) = json {
+        std::fs::write(path, serde_json::to_string_pretty(&r)?)?;
+    }
+    Ok(())
 }
 
 fn bench_slow_client(

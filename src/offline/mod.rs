@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bench_bus;
 pub mod bench_mavlink;
 pub mod bench_slow_client;
+pub mod bench_soak;
 pub mod eval;
 pub mod fit_gmr;
 pub mod labelled;

@@ -512,18 +512,19 @@ fn recover_one(journal_path: &Path, props: &WriterProperties) -> Result<Recovere
     let rows = got.rows();
     // A Parquet file already complete means the sink died between closing it and removing the
     // journal: the file is the truth.
-    if !path.exists() && rows > 0 {
-        if let Some(schema) = &got.schema {
-            let file = File::create(&tmp).map_err(|e| err(&tmp, &e))?;
-            let mut w = ArrowWriter::try_new(file, schema.clone(), Some(props.clone()))
-                .map_err(|e| err(&tmp, &e))?;
-            for b in &got.batches {
-                w.write(b).map_err(|e| err(&tmp, &e))?;
-            }
-            let file = w.into_inner().map_err(|e| err(&tmp, &e))?;
-            file.sync_all().map_err(|e| err(&tmp, &e))?;
-            std::fs::rename(&tmp, &path).map_err(|e| err(&path, &e))?;
+    if !path.exists()
+        && rows > 0
+        && let Some(schema) = &got.schema
+    {
+        let file = File::create(&tmp).map_err(|e| err(&tmp, &e))?;
+        let mut w = ArrowWriter::try_new(file, schema.clone(), Some(props.clone()))
+            .map_err(|e| err(&tmp, &e))?;
+        for b in &got.batches {
+            w.write(b).map_err(|e| err(&tmp, &e))?;
         }
+        let file = w.into_inner().map_err(|e| err(&tmp, &e))?;
+        file.sync_all().map_err(|e| err(&tmp, &e))?;
+        std::fs::rename(&tmp, &path).map_err(|e| err(&path, &e))?;
     }
     if tmp.exists() {
         std::fs::remove_file(&tmp).map_err(|e| err(&tmp, &e))?;

@@ -342,7 +342,8 @@ fn malformed_frames_on_the_bus_are_counted_by_the_stage_that_reads_them() {
             .stdout(Stdio::null()),
     );
     // This test plays the `replay` component by hand, with frames no real source would send:
-    // the malformed ones straight on its zenoh session, as any peer could.
+    // the malformed ones straight on its zenoh session, on the pipeline's lane, as any peer
+    // could.
     {
         use touchdown::bus::Bus;
         use touchdown::bus::zenoh::{ZenohBus, encoding_of};
@@ -366,7 +367,7 @@ fn malformed_frames_on_the_bus_are_counted_by_the_stage_that_reads_them() {
         let drain = bus.receipts("replay", ids.clone()).unwrap();
         let raw = |bytes: &[u8]| {
             bus.session()
-                .put("touchdown/bad/position/a", bytes.to_vec())
+                .put("touchdown/bad/@pipe/position/a", bytes.to_vec())
                 .encoding(encoding_of::<Position>())
                 .congestion_control(zenoh::qos::CongestionControl::Block)
                 .wait()

@@ -9,6 +9,7 @@ mod common;
 mod demo_pipeline;
 mod deploy_systemd;
 mod deploy_vertiport;
+mod faults;
 mod gan_smoke;
 mod gmr_models;
 mod gmr_reference;

@@ -160,7 +160,7 @@ fn a_sink_killed_under_load_loses_only_what_it_had_not_flushed() {
             .unwrap_or(i64::MAX)
     };
     let mut lost_at_kill = vec![Vec::new(); KILLS];
-    let mut while_down = vec![0usize; KILLS];
+    let mut while_down = [0usize; KILLS];
     let mut unexplained = BTreeSet::new();
     for (key, &recv) in sent.iter().filter(|(k, _)| !kept.contains_key(*k)) {
         let before = kills.iter().rposition(|&k| k < recv);

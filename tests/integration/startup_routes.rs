@@ -37,15 +37,29 @@ const WAIT: Duration = Duration::from_secs(30);
 /// A consumer "sink" on `topic` (queue of `queue`) and a producer session connected to it, past
 /// both start-up waits: what each end-to-end test starts from.
 struct Linked {
-    consumer: ZenohBus,
+    /// Kept open for the test's length.
+    _consumer: ZenohBus,
     producer: ZenohBus,
     rx: flume::Receiver<Delivery>,
     _declared: Vec<Declared>,
 }
 
 fn linked(site: &str, topic: &Topic, producer_id: &str, queue: usize) -> Linked {
+    linked_with(site, topic, producer_id, queue, |_| {})
+}
+
+/// As [`linked`], with `before` run on the consumer's session before the producer's opens (so
+/// what it declares is known to the producer from its first put).
+fn linked_with(
+    site: &str,
+    topic: &Topic,
+    producer_id: &str,
+    queue: usize,
+    before: impl FnOnce(&ZenohBus),
+) -> Linked {
     let port = free_port();
     let consumer = peer(site, Some(port), &[]);
+    before(&consumer);
     let (tx, rx) = flume::bounded(queue);
     let sub = consumer.subscribe(topic, "sink", 0, tx).unwrap();
     let alive = consumer.announce("sink").unwrap();
@@ -56,7 +70,7 @@ fn linked(site: &str, topic: &Topic, producer_id: &str, queue: usize) -> Linked 
         .await_routes(topic, producer_id, &sink, WAIT)
         .unwrap();
     Linked {
-        consumer,
+        _consumer: consumer,
         producer,
         rx,
         _declared: vec![sub, alive],
@@ -86,13 +100,18 @@ fn position() -> Position {
 #[test]
 fn a_consumer_answers_probes_and_queues_only_data_and_the_wire_is_the_documented_json() {
     let site = "routes1";
-    let l = linked(site, &Topic::Position, "replay", 64);
-    let raw = l
-        .consumer
-        .session()
-        .declare_subscriber("touchdown/routes1/position/**")
-        .wait()
-        .unwrap();
+    // An application's plain subscriber on the documented keys (its lane drops toward a full
+    // client, so it is declared before the producer's session opens).
+    let mut raw = None;
+    let l = linked_with(site, &Topic::Position, "replay", 64, |c| {
+        raw = Some(
+            c.session()
+                .declare_subscriber("touchdown/routes1/position/**")
+                .wait()
+                .unwrap(),
+        );
+    });
+    let raw = raw.unwrap();
     let pos = position();
     let mut out = l.producer.publisher(&Topic::Position).unwrap();
     out.put("uas1", Outgoing::Position(&pos)).unwrap();
