@@ -377,6 +377,9 @@ pub enum BenchCommand {
     Soak {
         #[arg(long, default_value_t = 100)]
         vehicles: u32,
+        /// Simulator ticks (vehicle-seconds) per second: 1 = real time.
+        #[arg(long, default_value_t = 1.0)]
+        rate: f64,
         #[arg(long, default_value_t = 10.0)]
         minutes: f64,
         #[arg(long, default_value_t = 60.0)]

@@ -59,6 +59,7 @@ pub fn execute(what: BenchCommand) -> Result<()> {
         ),
         BenchCommand::Soak {
             vehicles,
+            rate,
             minutes,
             kill_every,
             seed,
@@ -71,6 +72,7 @@ pub fn execute(what: BenchCommand) -> Result<()> {
                 root: std::env::current_dir()?,
                 out,
                 vehicles,
+                rate,
                 minutes,
                 kill_every,
                 seed,
@@ -113,10 +115,10 @@ fn bench_soak(b: touchdown::offline::bench_soak::SoakBench, json: Option<&Path>)
         b.root.join("models/gmr-linear/gmr.json").exists(),
         "run it from the repository (models/gmr-linear is read from there)"
     );
-    let (vehicles, minutes, every) = (b.vehicles, b.minutes, b.kill_every);
+    let (vehicles, rate, minutes, every) = (b.vehicles, b.rate, b.minutes, b.kill_every);
     let r = touchdown::offline::bench_soak::run(&b)?;
     println!(
-        "soak: simulate at {vehicles} vehicles (10 fixes/s each) -> window -> cv, gmr -> parquet, each its own process through a router, a slow application attached, a stage SIGKILLed and restarted every {every} s; {minutes} min, {:.0} s with the drain\n",
+        "soak: simulate at {vehicles} vehicles ({rate} fixes/s each) -> window -> cv, gmr -> parquet, each its own process through a router, a slow application attached, a stage SIGKILLed and restarted every {every} s; {minutes} min, {:.0} s with the drain\n",
         r.seconds
     );
     println!(

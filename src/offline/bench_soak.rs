@@ -46,6 +46,8 @@ pub struct SoakBench {
     pub root: PathBuf,
     pub out: PathBuf,
     pub vehicles: u32,
+    /// Simulator ticks per second (a tick is one vehicle-second: 1 = real time).
+    pub rate: f64,
     pub minutes: f64,
     pub kill_every: f64,
     pub seed: u64,
@@ -120,7 +122,7 @@ type = "simulate"
 output = "position"
 kind = "linear"
 vehicles = {vehicles}
-rate = 10
+rate = {rate}
 seed = {seed}
 
 [[stages]]
@@ -153,6 +155,7 @@ dir = "parquet"
 max_age = 60
 "#,
         vehicles = b.vehicles,
+        rate = b.rate,
         seed = b.seed,
         gmr = b
             .root

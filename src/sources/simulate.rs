@@ -122,7 +122,9 @@ impl Component for Simulate {
                     recv_ns: now_ns(),
                     seq: u64::from(f.ticks - 1),
                     track: 0,
-                    end_of_track: false,
+                    // The flight has landed: its vehicle is forgotten by the window stage (every
+                    // flight is a new vehicle id, and an unlimited run must not fill its table).
+                    end_of_track: f.done(),
                     x: p[0],
                     y: p[1],
                     z: p[2],
@@ -168,7 +170,8 @@ mod tests {
     }
 
     /// Over the in-memory bus: `count` whole flights of 20 ticks, each vehicle's positions in
-    /// tick order one tick apart, landing at the pad; the same seed gives the same traffic.
+    /// tick order one tick apart, landing at the pad (the last fix marked `end_of_track`); the
+    /// same seed gives the same traffic.
     #[test]
     fn flies_count_whole_flights_seeded() {
         let got = run(4);
@@ -184,6 +187,8 @@ mod tests {
             assert_eq!(ps.len(), TICKS as usize);
             for (i, p) in ps.iter().enumerate() {
                 assert_eq!(p.seq, i as u64);
+                // Only the landing fix ends the track (the window stage forgets the vehicle).
+                assert_eq!(p.end_of_track, i + 1 == TICKS as usize, "fix {i}");
                 if i > 0 {
                     assert_eq!(p.t_ns - ps[i - 1].t_ns, 1_000_000_000);
                 }
