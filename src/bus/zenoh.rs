@@ -3,9 +3,11 @@
 //!
 //! Every message goes out on two lanes ([`super::topic`]): the pipeline's (`@pipe`), reliable
 //! with blocking congestion control and credit, which components subscribe to, and the
-//! applications' (the documented keys), reliable but dropped toward a client whose link is full,
-//! so that no application can hold the site. zenoh sends the second copy only where an
-//! application subscribes. A subscription's callback never
+//! applications' (the documented keys), reliable but, for a component's output, dropped toward
+//! a client whose link is full, so that no application can hold the site (a gateway's feed,
+//! [`Bus::publisher`], blocks there: it exists to give the applications it waits for
+//! everything). zenoh sends the second copy only where an application subscribes. A
+//! subscription's callback never
 //! blocks zenoh (it runs on the link's receive task, and a client has one link: see
 //! [`super::credit`]); a forwarding thread moves deliveries into the component's queue and
 //! grants the producers credit as it does, so a slow consumer slows its producers down instead
@@ -352,6 +354,7 @@ impl Bus for ZenohBus {
             topic: topic.clone(),
             encoding: encoding(schema_of(topic)),
             publishers: HashMap::new(),
+            apps: CongestionControl::Drop,
             producer: Some(producer.to_string()),
             gate: (!consumers.is_empty()).then_some(gate),
             _declared: declared,
@@ -365,6 +368,7 @@ impl Bus for ZenohBus {
             topic: topic.clone(),
             encoding: encoding(schema_of(topic)),
             publishers: HashMap::new(),
+            apps: CongestionControl::Block,
             producer: None,
             gate: None,
             _declared: Vec::new(),
@@ -646,6 +650,10 @@ struct Output {
     encoding: Encoding,
     /// Per vehicle, its publishers on the pipeline's lane and the applications'.
     publishers: HashMap<String, Lanes>,
+    /// Congestion control toward applications: drop for a component's output (no application
+    /// may hold the site); block for a feed that exists for applications, such as a gateway's,
+    /// which forwards everything to the applications it waits for.
+    apps: CongestionControl,
     /// The producer its samples name (in the attachment), for its consumers' credit.
     producer: Option<String>,
     /// Its consumers' credit; `None` when nobody is waited for.
@@ -689,7 +697,7 @@ impl Publish for Output {
                     self.topic.pipe_key(&self.site, vehicle),
                     CongestionControl::Block,
                 )?,
-                apps: declare(self.topic.key(&self.site, vehicle), CongestionControl::Drop)?,
+                apps: declare(self.topic.key(&self.site, vehicle), self.apps)?,
             };
             self.publishers.insert(vehicle.to_string(), lanes);
         }
@@ -725,7 +733,7 @@ impl Publish for Output {
         .encode();
         for (key, cc) in [
             (self.topic.pipe_root(&self.site), CongestionControl::Block),
-            (self.topic.root(&self.site), CongestionControl::Drop),
+            (self.topic.root(&self.site), self.apps),
         ] {
             self.session
                 .put(key.clone(), msg.clone())

@@ -518,7 +518,16 @@ fn a_secured_site_admits_its_own_and_refuses_everyone_else() {
     .map(str::to_string);
     let app_pipe = std::thread::spawn(move || {
         let a: Vec<&str> = app_pipe_args.iter().map(String::as_str).collect();
-        probe(&a)
+        // The Python wheel's TLS link has zenoh#2557's race: a connection it could not open
+        // is tried again (what is checked is what an opened session hears).
+        let mut got = probe(&a);
+        for _ in 0..2 {
+            if got["opened"] == true {
+                break;
+            }
+            got = probe(&a);
+        }
+        got
     });
     let mut pad = host("pad");
 
