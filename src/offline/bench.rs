@@ -62,6 +62,15 @@ pub fn bench_pipeline(
     Ok(runs)
 }
 
+/// The value at quantile `q` of `sorted` (nearest rank), NaN when it is empty.
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
 /// Median of a non-empty slice.
 pub fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();

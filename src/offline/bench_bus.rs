@@ -22,6 +22,7 @@ use crate::bus::iceoryx2::{Iceoryx2Bus, ShmConfig};
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{Bus, BusConfig, BusError, Delivery, Topic, Transport};
 use crate::core::msg::{Outgoing, Prediction, Window, now_ns};
+use crate::offline::bench::percentile;
 
 #[derive(Debug, thiserror::Error)]
 pub enum BusBenchError {
@@ -216,14 +217,6 @@ impl Drop for Stage {
         }
         let _ = self.child.wait();
     }
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
 }
 
 fn window(vehicle: &str, seq: u64) -> Window {

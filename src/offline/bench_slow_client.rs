@@ -23,6 +23,7 @@ use crate::bus::zenoh::ZenohBus;
 use crate::bus::{BusConfig, BusError};
 use crate::core::msg::{Position, Prediction, Score, Window};
 use crate::formats::message_tables::{Row, TableError, read_table};
+use crate::offline::bench::percentile;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SlowClientError {
@@ -84,14 +85,6 @@ pub struct CaseResult {
     /// Rows per table in Parquet.
     pub rows: BTreeMap<String, usize>,
     pub latency: Vec<Latency>,
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
 }
 
 fn free_port() -> Result<u16, std::io::Error> {
@@ -261,17 +254,4 @@ pub fn run(b: &SlowClientBench, cases: &[Case]) -> Result<Vec<CaseResult>, SlowC
         out.push(r);
     }
     Ok(out)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn percentiles_pick_ranks() {
-        let v: Vec<f64> = (0..=100).map(f64::from).collect();
-        assert_eq!(percentile(&v, 0.5), 50.0);
-        assert_eq!(percentile(&v, 0.99), 99.0);
-        assert!(percentile(&[], 0.5).is_nan());
-    }
 }

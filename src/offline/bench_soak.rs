@@ -26,6 +26,7 @@ use crate::bus::zenoh::ZenohBus;
 use crate::bus::{Bus, BusConfig, BusError, Mode};
 use crate::core::msg::{Position, Prediction, Window, now_ns};
 use crate::formats::message_tables::{TableError, read_table};
+use crate::offline::bench::percentile;
 use crate::offline::report;
 
 #[derive(Debug, thiserror::Error)]
@@ -178,14 +179,6 @@ struct Proc {
     child: Child,
     started_s: f64,
     rss: Vec<(f64, u64)>,
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
 }
 
 fn memory(p: &Proc, ended_s: f64) -> Memory {
