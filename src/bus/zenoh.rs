@@ -6,7 +6,7 @@
 //! applications' (the documented keys), reliable but, for a component's output, dropped toward
 //! a client whose link is full, so that no application can hold the site (a gateway's feed,
 //! [`Bus::publisher`], blocks there: it exists to give the applications it waits for
-//! everything). zenoh sends the second copy only where an application subscribes. A
+//! everything). The second copy is put only while an application subscribes to the topic. A
 //! subscription's callback never
 //! blocks zenoh (it runs on the link's receive task, and a client has one link: see
 //! [`super::credit`]); a forwarding thread moves deliveries into the component's queue and
@@ -14,13 +14,15 @@
 //! of losing messages, through a router as between peers. Inside one process zenoh delivers to
 //! local subscribers directly; between processes it uses TCP (or TLS).
 
-use std::collections::{BTreeSet, HashMap};
+use std::collections::BTreeSet;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannelHandler;
+use zenoh::matching::MatchingListener;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
@@ -353,8 +355,8 @@ impl Bus for ZenohBus {
             site: self.site.clone(),
             topic: topic.clone(),
             encoding: encoding(schema_of(topic)),
-            publishers: HashMap::new(),
             apps: CongestionControl::Drop,
+            listened: Some(Listened::declare(&self.session, topic, &self.site)?),
             producer: Some(producer.to_string()),
             gate: (!consumers.is_empty()).then_some(gate),
             _declared: declared,
@@ -367,8 +369,10 @@ impl Bus for ZenohBus {
             site: self.site.clone(),
             topic: topic.clone(),
             encoding: encoding(schema_of(topic)),
-            publishers: HashMap::new(),
             apps: CongestionControl::Block,
+            // A feed for applications puts for them always: the gateway starts it once the
+            // applications it waits for are there, before a matching status may have arrived.
+            listened: None,
             producer: None,
             gate: None,
             _declared: Vec::new(),
@@ -643,17 +647,24 @@ fn rand_instance() -> u64 {
 }
 
 /// A component's output: publishes messages of one topic, one key per vehicle.
+///
+/// Nothing is declared per vehicle: each put names its full key. zenoh keeps state for every
+/// declared publisher's key (in this session and in the router) that undeclaring does not give
+/// back (eclipse-zenoh/zenoh#1518, #2393), and a simulated site makes a new vehicle id for every
+/// flight, so per-vehicle publishers grew the router's memory by half again in ten minutes
+/// (`touchdown bench soak`). One publisher per topic, on the applications' wildcard, only tells
+/// whether any application listens.
 struct Output {
     session: Session,
     site: String,
     topic: Topic,
     encoding: Encoding,
-    /// Per vehicle, its publishers on the pipeline's lane and the applications'.
-    publishers: HashMap<String, Lanes>,
     /// Congestion control toward applications: drop for a component's output (no application
     /// may hold the site); block for a feed that exists for applications, such as a gateway's,
     /// which forwards everything to the applications it waits for.
     apps: CongestionControl,
+    /// Whether any application subscribes to this topic; `None`: put for applications always.
+    listened: Option<Listened>,
     /// The producer its samples name (in the attachment), for its consumers' credit.
     producer: Option<String>,
     /// Its consumers' credit; `None` when nobody is waited for.
@@ -661,14 +672,47 @@ struct Output {
     _declared: Vec<Declared>,
 }
 
-/// One vehicle's publishers.
-struct Lanes {
-    pipe: Publisher<'static>,
-    apps: Publisher<'static>,
+/// Whether any application subscribes to a topic's documented keys, as zenoh's matching status
+/// of a publisher on the topic's wildcard says: a client session sends a put with no declared
+/// publisher to its router whether or not anyone listens, so the output asks first.
+struct Listened {
+    matching: Arc<AtomicBool>,
+    _listener: MatchingListener<()>,
+    _publisher: Publisher<'static>,
 }
 
-/// Keep at most this many per-vehicle publishers declared; beyond it, the cache is cleared.
-const MAX_PUBLISHERS: usize = 4096;
+impl Listened {
+    fn declare(session: &Session, topic: &Topic, site: &str) -> Result<Self, BusError> {
+        let key = format!("{}/*", topic.root(site));
+        let declare_err = |what: &'static str, e: zenoh::Error| BusError::Declare {
+            what,
+            key: key.clone(),
+            why: e.to_string(),
+        };
+        let publisher = session
+            .declare_publisher(key.clone())
+            .wait()
+            .map_err(|e| declare_err("publisher", e))?;
+        let matching = Arc::new(AtomicBool::new(false));
+        let m = matching.clone();
+        let listener = publisher
+            .matching_listener()
+            .callback(move |status| m.store(status.matching(), Ordering::Release))
+            .wait()
+            .map_err(|e| declare_err("matching listener", e))?;
+        // The listener tells changes; the status now may already be "matching".
+        let now = publisher
+            .matching_status()
+            .wait()
+            .map_err(|e| declare_err("matching status", e))?;
+        matching.fetch_or(now.matching(), Ordering::AcqRel);
+        Ok(Self {
+            matching,
+            _listener: listener,
+            _publisher: publisher,
+        })
+    }
+}
 
 impl Publish for Output {
     fn topic(&self) -> &Topic {
@@ -676,53 +720,41 @@ impl Publish for Output {
     }
 
     fn put(&mut self, vehicle: &str, msg: Outgoing<'_>) -> Result<(), BusError> {
-        if !self.publishers.contains_key(vehicle) {
-            if self.publishers.len() >= MAX_PUBLISHERS {
-                self.publishers.clear();
-            }
-            let declare = |key: String, cc: CongestionControl| {
-                self.session
-                    .declare_publisher(key.clone())
-                    .encoding(self.encoding.clone())
-                    .congestion_control(cc)
-                    .wait()
-                    .map_err(|e| BusError::Declare {
-                        what: "publisher",
-                        key,
-                        why: e.to_string(),
-                    })
-            };
-            let lanes = Lanes {
-                pipe: declare(
-                    self.topic.pipe_key(&self.site, vehicle),
-                    CongestionControl::Block,
-                )?,
-                apps: declare(self.topic.key(&self.site, vehicle), self.apps)?,
-            };
-            self.publishers.insert(vehicle.to_string(), lanes);
-        }
         let number = match (&self.gate, &self.producer) {
             (Some(gate), Some(producer)) => Some((producer, gate.acquire(producer))),
             _ => None,
         };
-        let lanes = &self.publishers[vehicle];
         // One encoding, shared by both puts (ZBytes clones share the buffer).
         let payload = zenoh::bytes::ZBytes::from(msg.encode());
-        let put = lanes.pipe.put(payload.clone());
+        let failed = |key: String, e: zenoh::Error| BusError::Put {
+            key,
+            why: e.to_string(),
+        };
+        let key = self.topic.pipe_key(&self.site, vehicle);
+        let put = self
+            .session
+            .put(key.clone(), payload.clone())
+            .encoding(self.encoding.clone())
+            .congestion_control(CongestionControl::Block);
         let put = match number {
             Some((producer, n)) => put.attachment(format!("{producer} {n}").into_bytes()),
             None => put,
         };
-        let failed = |p: &Publisher<'static>, e: zenoh::Error| BusError::Put {
-            key: p.key_expr().to_string(),
-            why: e.to_string(),
-        };
-        put.wait().map_err(|e| failed(&lanes.pipe, e))?;
-        lanes
-            .apps
-            .put(payload)
+        put.wait().map_err(|e| failed(key, e))?;
+        let listened = self
+            .listened
+            .as_ref()
+            .is_none_or(|l| l.matching.load(Ordering::Acquire));
+        if !listened {
+            return Ok(());
+        }
+        let key = self.topic.key(&self.site, vehicle);
+        self.session
+            .put(key.clone(), payload)
+            .encoding(self.encoding.clone())
+            .congestion_control(self.apps)
             .wait()
-            .map_err(|e| failed(&lanes.apps, e))
+            .map_err(|e| failed(key, e))
     }
 
     /// Publishes end of stream for `producer` on the topic's root.

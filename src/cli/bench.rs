@@ -155,7 +155,7 @@ fn bench_soak(b: touchdown::offline::bench_soak::SoakBench, json: Option<&Path>)
         );
     }
     println!(
-        "\n| process | lived s | RSS at 2 min MB | last MB | peak MB | growth 2 min -> end |\n|---|---|---|---|---|---|"
+        "\n| process | lived s | RSS 2 min in MB | last MB | peak MB | growth 2 min in -> end |\n|---|---|---|---|---|---|"
     );
     for m in &r.memory {
         println!(

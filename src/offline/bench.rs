@@ -7,6 +7,8 @@
 use std::path::Path;
 use std::time::Instant;
 
+use crate::bus::BusError;
+use crate::formats::message_tables::TableError;
 use crate::pipeline::{Override, Pipeline, PipelineError, Role};
 use crate::runtime::{RunError, run};
 
@@ -16,6 +18,19 @@ pub enum BenchError {
     Pipeline(#[from] PipelineError),
     #[error(transparent)]
     Run(#[from] RunError),
+}
+
+/// What stops a benchmark that runs `touchdown` processes (`bench slow-client`, `bench soak`).
+#[derive(Debug, thiserror::Error)]
+pub enum ProcessBenchError {
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Table(#[from] TableError),
+    #[error("{0}")]
+    Run(String),
 }
 
 #[derive(Debug, Clone, serde::Serialize)]

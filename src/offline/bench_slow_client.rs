@@ -23,19 +23,7 @@ use crate::bus::zenoh::ZenohBus;
 use crate::bus::{BusConfig, BusError};
 use crate::core::msg::{Position, Prediction, Score, Window};
 use crate::formats::message_tables::{Row, TableError, read_table};
-use crate::offline::bench::percentile;
-
-#[derive(Debug, thiserror::Error)]
-pub enum SlowClientError {
-    #[error("{0}")]
-    Io(#[from] std::io::Error),
-    #[error(transparent)]
-    Bus(#[from] BusError),
-    #[error(transparent)]
-    Table(#[from] TableError),
-    #[error("{0}")]
-    Run(String),
-}
+use crate::offline::bench::{ProcessBenchError, percentile};
 
 /// What to run.
 pub struct SlowClientBench {
@@ -146,7 +134,7 @@ impl Release {
     }
 }
 
-fn run_case(b: &SlowClientBench, case: Case) -> Result<CaseResult, SlowClientError> {
+fn run_case(b: &SlowClientBench, case: Case) -> Result<CaseResult, ProcessBenchError> {
     let dir = b.out.join(format!("{case:?}").to_lowercase());
     if dir.exists() {
         std::fs::remove_dir_all(&dir)?;
@@ -214,7 +202,7 @@ fn run_case(b: &SlowClientBench, case: Case) -> Result<CaseResult, SlowClientErr
     let seconds = started.elapsed().as_secs_f64();
     release.release();
     if !status.success() {
-        return Err(SlowClientError::Run(format!(
+        return Err(ProcessBenchError::Run(format!(
             "case {case:?}: the pipeline failed ({status}); see {}",
             dir.join("pipeline.log").display()
         )));
@@ -238,7 +226,7 @@ fn run_case(b: &SlowClientBench, case: Case) -> Result<CaseResult, SlowClientErr
 }
 
 /// Runs the cases in order; fails when a case's rows differ from the first's.
-pub fn run(b: &SlowClientBench, cases: &[Case]) -> Result<Vec<CaseResult>, SlowClientError> {
+pub fn run(b: &SlowClientBench, cases: &[Case]) -> Result<Vec<CaseResult>, ProcessBenchError> {
     let mut out: Vec<CaseResult> = Vec::new();
     for &case in cases {
         tracing::info!(?case, "running");
@@ -246,7 +234,7 @@ pub fn run(b: &SlowClientBench, cases: &[Case]) -> Result<Vec<CaseResult>, SlowC
         if let Some(first) = out.first()
             && first.rows != r.rows
         {
-            return Err(SlowClientError::Run(format!(
+            return Err(ProcessBenchError::Run(format!(
                 "case {case:?} kept {:?} rows, case {:?} {:?}",
                 r.rows, first.case, first.rows
             )));

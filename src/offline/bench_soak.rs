@@ -8,7 +8,7 @@
 //! reports: every position the source sent is in Parquet or counted lost by its sequence gap;
 //! what each kill cost (windows or predictions not made while the stage was down, and when it
 //! produced again); prediction latency per minute; each process's resident memory (`VmRSS`)
-//! over time, its peak, and its growth between minute 2 and the end.
+//! over time, its peak, and its growth from 2 minutes into its life to its end.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -25,21 +25,9 @@ use zenoh::Wait;
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{Bus, BusConfig, BusError, Mode};
 use crate::core::msg::{Position, Prediction, Window, now_ns};
-use crate::formats::message_tables::{TableError, read_table};
-use crate::offline::bench::percentile;
+use crate::formats::message_tables::read_table;
+use crate::offline::bench::{ProcessBenchError, percentile};
 use crate::offline::report;
-
-#[derive(Debug, thiserror::Error)]
-pub enum SoakError {
-    #[error("{0}")]
-    Io(#[from] std::io::Error),
-    #[error(transparent)]
-    Bus(#[from] BusError),
-    #[error(transparent)]
-    Table(#[from] TableError),
-    #[error("{0}")]
-    Run(String),
-}
 
 pub struct SoakBench {
     pub exe: PathBuf,
@@ -70,10 +58,11 @@ pub struct Memory {
     /// (seconds since the soak started, VmRSS in kB).
     pub rss: Vec<(f64, u64)>,
     pub peak_kb: u64,
-    /// RSS at the first sample at or after minute 2, and at the last sample.
+    /// RSS at the first sample at or after 2 minutes into the process's life (minute 2 of the
+    /// soak for the first processes; a restarted stage warms up as they did), and at the last.
     pub at_2min_kb: Option<u64>,
     pub last_kb: u64,
-    /// Growth from minute 2 to the last sample, percent (`None` if it did not live that long).
+    /// Growth from 2 minutes in to the last sample, percent (`None` if it did not live longer).
     pub growth_pct: Option<f64>,
 }
 
@@ -183,13 +172,15 @@ struct Proc {
 
 fn memory(p: &Proc, ended_s: f64) -> Memory {
     let peak_kb = p.rss.iter().map(|r| r.1).max().unwrap_or(0);
-    let at_2min_kb = p.rss.iter().find(|r| r.0 >= 120.0).map(|r| r.1);
-    let last_kb = p.rss.last().map_or(0, |r| r.1);
-    let lived_from_2 = p.started_s <= 120.0 && p.rss.last().is_some_and(|r| r.0 > 120.0);
-    let growth_pct = match at_2min_kb {
-        Some(a) if lived_from_2 && a > 0 => Some((last_kb as f64 / a as f64 - 1.0) * 100.0),
+    let two_min_in = p.started_s + 120.0;
+    let at_2min = p.rss.iter().find(|r| r.0 >= two_min_in);
+    let last = p.rss.last();
+    let growth_pct = match (at_2min, last) {
+        (Some(a), Some(l)) if l.0 > a.0 && a.1 > 0 => Some((l.1 as f64 / a.1 as f64 - 1.0) * 100.0),
         _ => None,
     };
+    let at_2min_kb = at_2min.map(|r| r.1);
+    let last_kb = last.map_or(0, |r| r.1);
     Memory {
         process: p.name.clone(),
         started_s: p.started_s,
@@ -202,7 +193,7 @@ fn memory(p: &Proc, ended_s: f64) -> Memory {
     }
 }
 
-pub fn run(b: &SoakBench) -> Result<SoakResult, SoakError> {
+pub fn run(b: &SoakBench) -> Result<SoakResult, ProcessBenchError> {
     if b.out.exists() {
         std::fs::remove_dir_all(&b.out)?;
     }
@@ -221,7 +212,7 @@ pub fn run(b: &SoakBench) -> Result<SoakResult, SoakError> {
     };
     let t0 = Instant::now();
     let now_s = || t0.elapsed().as_secs_f64();
-    let spawn = |name: &str| -> Result<Proc, SoakError> {
+    let spawn = |name: &str| -> Result<Proc, ProcessBenchError> {
         let mut c = Command::new(&b.exe);
         if name == "router" {
             c.args(["router", "--listen", &format!("tcp/127.0.0.1:{port}")])
@@ -319,7 +310,7 @@ pub fn run(b: &SoakBench) -> Result<SoakResult, SoakError> {
         loop {
             if let Some(st) = p.child.try_wait()? {
                 if !st.success() {
-                    return Err(SoakError::Run(format!(
+                    return Err(ProcessBenchError::Run(format!(
                         "{} exited with {st}; see {}",
                         p.name,
                         out.join(format!("{}.log", p.name)).display()
@@ -328,7 +319,7 @@ pub fn run(b: &SoakBench) -> Result<SoakResult, SoakError> {
                 break;
             }
             if Instant::now() >= drain_until {
-                return Err(SoakError::Run(format!("{} did not end", p.name)));
+                return Err(ProcessBenchError::Run(format!("{} did not end", p.name)));
             }
             std::thread::sleep(Duration::from_millis(100));
         }
@@ -417,12 +408,12 @@ pub fn run(b: &SoakBench) -> Result<SoakResult, SoakError> {
 }
 
 /// The source's `sent` counter from its `--summary-json`.
-fn summary_sent(path: &Path) -> Result<u64, SoakError> {
+fn summary_sent(path: &Path) -> Result<u64, ProcessBenchError> {
     let text = std::fs::read_to_string(path)?;
     let v: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| SoakError::Run(format!("{}: {e}", path.display())))?;
+        .map_err(|e| ProcessBenchError::Run(format!("{}: {e}", path.display())))?;
     v.as_array()
         .and_then(|a| a.first())
         .and_then(|c| c["counters"]["sent"].as_u64())
-        .ok_or_else(|| SoakError::Run(format!("{}: no sent counter", path.display())))
+        .ok_or_else(|| ProcessBenchError::Run(format!("{}: no sent counter", path.display())))
 }

@@ -142,3 +142,53 @@ pub fn files_under(dir: &Path) -> Vec<PathBuf> {
     out.sort();
     out
 }
+
+/// Runs `ip ARGS`, its stderr as the error.
+pub fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+/// A network namespace with its loopback up; deleted when dropped (with its ends of veth pairs).
+pub struct Netns(pub String);
+
+impl Netns {
+    pub fn make(name: String) -> Result<Self, String> {
+        ip(&["netns", "add", &name])?;
+        let ns = Netns(name);
+        ip(&["-n", &ns.0, "link", "set", "lo", "up"])?;
+        Ok(ns)
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = ip(&["netns", "del", &self.0]);
+    }
+}
+
+/// Namespaces need root: with `CI=true` (CI runs as root) failing to make them fails the test;
+/// elsewhere the test says why and is skipped (`None`).
+pub fn netns_or_skip<T>(made: Result<T, String>) -> Option<T> {
+    match made {
+        Ok(t) => Some(t),
+        Err(why) if std::env::var("CI").as_deref() == Ok("true") => {
+            panic!("CI=true but no network namespace: {why}")
+        }
+        Err(why) => {
+            println!("skipped: cannot make a network namespace here ({why}); CI runs it as root");
+            None
+        }
+    }
+}

@@ -17,29 +17,13 @@ use std::time::{Duration, Instant};
 use touchdown::core::msg::{Position, Prediction, Window, now_ns};
 use touchdown::formats::message_tables::read_table;
 
-use crate::common::{Guard, bin, files_under, root, wait_until};
+use crate::common::{Guard, Netns, bin, files_under, ip, netns_or_skip, root, wait_until};
 
 const RUN: Duration = Duration::from_secs(240);
 const ROUTER_TO_SOURCES: &str = "10.201.1.1";
 const SOURCES: &str = "10.201.1.2";
 const ROUTER_TO_STAGES: &str = "10.201.2.1";
 const STAGES: &str = "10.201.2.2";
-
-fn ip(args: &[&str]) -> Result<(), String> {
-    let out = Command::new("ip")
-        .args(args)
-        .output()
-        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
-    if out.status.success() {
-        Ok(())
-    } else {
-        Err(format!(
-            "ip {}: {}",
-            args.join(" "),
-            String::from_utf8_lossy(&out.stderr).trim()
-        ))
-    }
-}
 
 /// Three namespaces joined by two veth pairs; removed when dropped.
 struct Net {
@@ -48,21 +32,23 @@ struct Net {
     stages: String,
     /// The sources' end of their link to the router.
     source_link: String,
+    _made: Vec<Netns>,
 }
 
 impl Net {
     fn make() -> Result<Net, String> {
         let tag = format!("{:x}", std::process::id() & 0xffff);
-        let net = Net {
-            router: format!("td-router-{tag}"),
-            sources: format!("td-sources-{tag}"),
-            stages: format!("td-stages-{tag}"),
-            source_link: format!("td{tag}s"),
-        };
-        for ns in [&net.router, &net.sources, &net.stages] {
-            ip(&["netns", "add", ns])?;
-            ip(&["-n", ns, "link", "set", "lo", "up"])?;
+        let mut made = Vec::new();
+        for role in ["router", "sources", "stages"] {
+            made.push(Netns::make(format!("td-{role}-{tag}"))?);
         }
+        let net = Net {
+            router: made[0].0.clone(),
+            sources: made[1].0.clone(),
+            stages: made[2].0.clone(),
+            source_link: format!("td{tag}s"),
+            _made: made,
+        };
         for (far_ns, far_if, near_if, router_ip, far_ip) in [
             (
                 &net.sources,
@@ -115,15 +101,6 @@ impl Net {
             ip(&["-n", far_ns, "link", "set", &far_if, "up"])?;
         }
         Ok(net)
-    }
-}
-
-impl Drop for Net {
-    fn drop(&mut self) {
-        // Deleting a namespace deletes its end of each veth pair, and so the pair.
-        for ns in [&self.router, &self.sources, &self.stages] {
-            let _ = ip(&["netns", "del", ns]);
-        }
     }
 }
 
@@ -238,15 +215,8 @@ fn first_after(stamps: &[i64], t: i64) -> Option<f64> {
 
 #[test]
 fn the_pipeline_recovers_from_a_killed_stage_a_cut_link_and_a_restarted_router() {
-    let net = match Net::make() {
-        Ok(n) => n,
-        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => {
-            panic!("CI=true and network namespaces cannot be made: {e}")
-        }
-        Err(e) => {
-            println!("skipped: network namespaces cannot be made here ({e})");
-            return;
-        }
+    let Some(net) = netns_or_skip(Net::make()) else {
+        return;
     };
     let tmp = tempfile::tempdir().unwrap();
     let site = Site {

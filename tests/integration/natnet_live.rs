@@ -5,6 +5,7 @@
 //! without touching the host). `pipelines/natnet.toml` runs end to end both times.
 
 use crate::common;
+use crate::common::{Netns, ip, netns_or_skip};
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -154,50 +155,17 @@ fn natnet_frames_from_another_implementation_arrive_over_unicast() {
 }
 
 /// A network namespace of its own (loopback up, multicast on, 224.0.0.0/4 routed to it).
-struct Netns(String);
-
-impl Netns {
-    fn make() -> Result<Self, String> {
-        let name = format!("td-natnet-{}", std::process::id());
-        let ip = |args: &[&str]| -> Result<(), String> {
-            let o = Command::new("ip")
-                .args(args)
-                .output()
-                .map_err(|e| format!("ip: {e}"))?;
-            if o.status.success() {
-                Ok(())
-            } else {
-                Err(format!(
-                    "ip {}: {}",
-                    args.join(" "),
-                    String::from_utf8_lossy(&o.stderr).trim()
-                ))
-            }
-        };
-        ip(&["netns", "add", &name])?;
-        let ns = Netns(name.clone());
-        ip(&["-n", &name, "link", "set", "lo", "up"])?;
-        ip(&["-n", &name, "link", "set", "lo", "multicast", "on"])?;
-        ip(&["-n", &name, "route", "add", "224.0.0.0/4", "dev", "lo"])?;
-        Ok(ns)
-    }
-}
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        let _ = Command::new("ip").args(["netns", "del", &self.0]).status();
-    }
+fn multicast_netns() -> Result<Netns, String> {
+    let ns = Netns::make(format!("td-natnet-{}", std::process::id()))?;
+    ip(&["-n", &ns.0, "link", "set", "lo", "multicast", "on"])?;
+    ip(&["-n", &ns.0, "route", "add", "224.0.0.0/4", "dev", "lo"])?;
+    Ok(ns)
 }
 
 #[test]
 fn natnet_frames_arrive_over_multicast_in_a_network_namespace() {
-    let ns = match Netns::make() {
-        Ok(ns) => ns,
-        Err(why) if std::env::var("CI").as_deref() != Ok("true") => {
-            println!("skipped: cannot make a network namespace here ({why}); CI runs it as root");
-            return;
-        }
-        Err(why) => panic!("CI=true but no network namespace: {why}"),
+    let Some(ns) = netns_or_skip(multicast_netns()) else {
+        return;
     };
     let prefix: Vec<String> = ["ip", "netns", "exec", &ns.0]
         .iter()

@@ -199,3 +199,99 @@ fn a_sink_killed_under_load_loses_only_what_it_had_not_flushed() {
         sent.len()
     );
 }
+
+/// What a new user does after a crash: the demo killed with SIGKILL leaves journals, and
+/// `touchdown recover DIR` turns every complete batch in them into readable Parquet.
+#[test]
+fn recover_turns_a_killed_demos_journals_into_parquet() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let mut demo = Guard::spawn(
+        Command::new(bin())
+            .args(["run", "pipelines/demo.toml"])
+            .args(["--set", "replay.speed=2", "--set", "bus.listen=[]"])
+            .args(["--set", "parquet.flush_every=0.5"])
+            .arg("--set")
+            .arg(format!("parquet.dir=\"{}\"", out.display()))
+            .current_dir(root())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(tmp.path().join("demo.log")).unwrap()),
+    );
+    let journaled = |dir: &Path| -> BTreeMap<std::path::PathBuf, usize> {
+        files_under(dir)
+            .into_iter()
+            .filter(|p| p.to_string_lossy().ends_with(".parquet.arrows"))
+            .filter_map(|p| {
+                let rows = touchdown::formats::journal::read(&p).ok()?.rows();
+                Some((p, rows))
+            })
+            .collect()
+    };
+    // Killed once a few thousand rows are journaled (the demo runs for about 40 s more).
+    wait_until("journaled rows", RUN, || {
+        journaled(&out).values().sum::<usize>() >= 3000
+    });
+    let child = demo.0.as_mut().unwrap();
+    child.kill().unwrap();
+    child.wait().unwrap();
+    demo.0 = None;
+    let before = journaled(&out);
+    let expected: usize = before.values().sum();
+    assert!(
+        files_under(&out)
+            .iter()
+            .all(|p| !p.to_string_lossy().ends_with(".parquet")),
+        "no Parquet file yet (the default max_age is 300 s)"
+    );
+
+    let recovered = Command::new(bin())
+        .arg("recover")
+        .arg(&out)
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(recovered.status.success(), "{recovered:?}");
+    let said = String::from_utf8_lossy(&recovered.stdout);
+    assert!(
+        said.contains(&format!(
+            "recovered {} files, {expected} rows",
+            before.len()
+        )),
+        "{said}"
+    );
+    let left: Vec<_> = files_under(&out)
+        .into_iter()
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+
+    // The positions are each vehicle's first messages, in order: a prefix of what was sent.
+    let positions = read_table::<Position>(&out).unwrap();
+    assert!(!positions.is_empty());
+    let mut by_stream: BTreeMap<(String, String), Vec<u64>> = BTreeMap::new();
+    for p in positions {
+        by_stream
+            .entry((p.source, p.vehicle))
+            .or_default()
+            .push(p.seq);
+    }
+    for (stream, mut seqs) in by_stream {
+        seqs.sort_unstable();
+        let want: Vec<u64> = (0..seqs.len() as u64).collect();
+        assert_eq!(seqs, want, "{stream:?}: not a prefix");
+    }
+    // A second run has nothing left to do.
+    let again = Command::new(bin())
+        .arg("recover")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(again.status.success());
+    assert!(
+        String::from_utf8_lossy(&again.stdout).contains("recovered 0 files, 0 rows"),
+        "{again:?}"
+    );
+}

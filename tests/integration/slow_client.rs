@@ -87,3 +87,52 @@ fn a_client_whose_callback_never_returns_cannot_hold_the_demo() {
         predictions - received
     );
 }
+
+/// The README's benchmark command, as written but short: both cases keep the same rows (the
+/// bench refuses to report otherwise), the stuck application is given almost nothing, and
+/// every model's latency is figured.
+#[test]
+fn bench_slow_client_runs_as_the_readme_says() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("slow.json");
+    let out = Command::new(bin())
+        .args([
+            "bench",
+            "slow-client",
+            "--cases",
+            "none,stuck",
+            "--speed",
+            "8",
+        ])
+        .arg("--out")
+        .arg(tmp.path().join("runs"))
+        .arg("--json")
+        .arg(&json)
+        .current_dir(root())
+        .env("TOUCHDOWN_PYTHON", python())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let got: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let cases = got.as_array().expect("one result per case");
+    assert_eq!(cases.len(), 2, "{got}");
+    assert_eq!(cases[0]["rows"], cases[1]["rows"], "{got}");
+    let predictions = cases[0]["rows"]["prediction"].as_u64().unwrap();
+    let received = cases[1]["client_received"].as_u64().unwrap();
+    assert!(
+        received < predictions / 10,
+        "stuck, given {received} of {predictions}"
+    );
+    for case in cases {
+        let models: Vec<&str> = case["latency"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|l| l["model"].as_str().unwrap())
+            .collect();
+        assert_eq!(models, ["cv", "gan", "gmr"], "{case}");
+    }
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("| Stuck | gan |"), "{table}");
+}

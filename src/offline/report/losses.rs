@@ -23,7 +23,7 @@ pub struct SeqLosses {
     pub missing: u64,
     /// Places where numbers were skipped.
     pub gaps: usize,
-    /// Rows whose number repeats the one before (delivered twice).
+    /// Rows that repeat the one before, number and stamp (one message delivered twice).
     pub duplicates: usize,
 }
 
@@ -41,17 +41,18 @@ pub fn losses<K: Ord>(table: &str, rows: impl IntoIterator<Item = (K, i64, u64)>
     out.streams = by_stream.len();
     for rows in by_stream.values_mut() {
         rows.sort_unstable();
-        let mut prev: Option<u64> = None;
-        for &(_, seq) in rows.iter() {
+        let mut prev: Option<(i64, u64)> = None;
+        for &(made, seq) in rows.iter() {
             match prev {
-                Some(p) if seq == p => out.duplicates += 1,
-                Some(p) if seq > p => {
+                Some(p) if (made, seq) == p => out.duplicates += 1,
+                Some((_, p)) if seq > p => {
                     if seq > p + 1 {
                         out.missing += seq - p - 1;
                         out.gaps += 1;
                     }
                 }
-                // The first row, or the number went down: a (re)started producer.
+                // The first row, or the number did not go up: a (re)started producer (one killed
+                // after its first message numbers 0 again, but made at another time).
                 _ => {
                     out.runs += 1;
                     if seq > 0 {
@@ -60,7 +61,7 @@ pub fn losses<K: Ord>(table: &str, rows: impl IntoIterator<Item = (K, i64, u64)>
                     }
                 }
             }
-            prev = Some(seq);
+            prev = Some((made, seq));
         }
     }
     out
@@ -72,7 +73,8 @@ mod tests {
 
     #[test]
     fn gaps_runs_and_duplicates_are_told_apart() {
-        // Stream a: 0 1 _ _ 4 5 | restart: 0 1 1 2 ; stream b starts late at 3.
+        // Stream a: 0 1 _ _ 4 5 | restart: 0 1 1 (the same message twice) 2 ; stream b starts
+        // late at 3; stream c's producer was killed after its first message and numbers 0 again.
         let rows = [
             ("a", 10, 0),
             ("a", 11, 1),
@@ -80,10 +82,13 @@ mod tests {
             ("a", 15, 5),
             ("a", 20, 0),
             ("a", 21, 1),
-            ("a", 22, 1),
+            ("a", 21, 1),
             ("a", 23, 2),
             ("b", 30, 3),
             ("b", 31, 4),
+            ("c", 40, 0),
+            ("c", 41, 0),
+            ("c", 42, 1),
         ];
         // Shuffled input: order comes from the stamps, not from the file.
         let mut shuffled = rows.to_vec();
@@ -93,9 +98,9 @@ mod tests {
             l,
             SeqLosses {
                 table: "position".into(),
-                rows: 10,
-                streams: 2,
-                runs: 3,
+                rows: 13,
+                streams: 3,
+                runs: 5,
                 missing: 2 + 3,
                 gaps: 2,
                 duplicates: 1,
