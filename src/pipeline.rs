@@ -36,7 +36,7 @@ use thiserror::Error;
 use toml::Spanned;
 
 use crate::bus::routed::Routes;
-use crate::bus::shm_payload::MAX_SAMPLES;
+use crate::bus::shm_payload::{MAX_SAMPLES, has_layout};
 use crate::bus::{BusConfig, Topic, Transport};
 use crate::component::{BuildCx, BuildError, Component, UpstreamDt};
 use crate::core::msg::validate_id;
@@ -361,6 +361,9 @@ impl Pipeline {
     /// The transport of `topic` between `touchdown stage` processes: the `[bus.links]`
     /// override, else `[bus] local` if every producer and consumer is on one host, else zenoh.
     pub fn transport(&self, topic: &Topic) -> Transport {
+        if !has_layout(topic) {
+            return Transport::Zenoh;
+        }
         if let Some(t) = self.bus.links.get(&topic.to_string()) {
             return *t;
         }
@@ -414,6 +417,14 @@ impl Pipeline {
                 out.push(Problem {
                     location: top.clone(),
                     message: format!("[bus.links]: no component produces {topic}"),
+                });
+            }
+            if *t == Transport::Iceoryx2 && !has_layout(&topic) {
+                out.push(Problem {
+                    location: top.clone(),
+                    message: format!(
+                        "[bus.links]: {topic} = \"iceoryx2\" but {topic} has no shared-memory layout: it travels over zenoh"
+                    ),
                 });
             }
             let hosts = self.hosts_of(&topic);

@@ -246,6 +246,12 @@ impl Iceoryx2Bus {
             Topic::Window => Arc::new(self.data_port::<WindowShm>(topic)?),
             Topic::Prediction { .. } => Arc::new(self.data_port::<PredictionShm>(topic)?),
             Topic::Score => Arc::new(self.data_port::<ScoreShm>(topic)?),
+            // Judgements and accuracy figures are few and for applications: zenoh carries them.
+            Topic::Error { .. } | Topic::Accuracy => {
+                return Err(BusError::NoSharedMemory {
+                    topic: topic.to_string(),
+                });
+            }
         };
         ports.insert(topic.clone(), port.clone());
         Ok(port)
@@ -655,6 +661,9 @@ impl Bus for Iceoryx2Bus {
                 self.subscribe_typed::<PredictionShm>(topic, consumer, input, queue)
             }
             Topic::Score => self.subscribe_typed::<ScoreShm>(topic, consumer, input, queue),
+            Topic::Error { .. } | Topic::Accuracy => Err(BusError::NoSharedMemory {
+                topic: topic.to_string(),
+            }),
         }
     }
 

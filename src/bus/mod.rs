@@ -225,6 +225,10 @@ pub enum BusError {
         topic: String,
         missing: Vec<String>,
     },
+    #[error(
+        "{topic} has no shared-memory layout: link it over zenoh ([bus.links] \"{topic}\" = \"zenoh\")"
+    )]
+    NoSharedMemory { topic: String },
 }
 
 /// A message as a backend delivered it: still encoded (zenoh's JSON), or the value itself.
@@ -370,11 +374,13 @@ pub trait Receipts: Send {
 
 /// The schema id of a topic's messages.
 pub fn schema_of(topic: &Topic) -> &'static str {
-    use crate::core::msg::{Position, Prediction, Score, Window};
+    use crate::core::msg::{Accuracy, Position, Prediction, PredictionError, Score, Window};
     match topic {
         Topic::Position => Position::SCHEMA,
         Topic::Window => Window::SCHEMA,
         Topic::Prediction { .. } => Prediction::SCHEMA,
         Topic::Score => Score::SCHEMA,
+        Topic::Error { .. } => PredictionError::SCHEMA,
+        Topic::Accuracy => Accuracy::SCHEMA,
     }
 }

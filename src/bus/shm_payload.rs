@@ -75,6 +75,16 @@ shm!(PredictionShm, Prediction, "touchdown.prediction.v1");
 shm!(ScoreShm, Score, "touchdown.score.v1");
 
 /// Frame kinds of [`Frame::kind`].
+/// Whether `topic`'s messages have a shared-memory layout. Judgements (`error/<model>`) and
+/// accuracy figures do not: they are few, for applications, and always travel over zenoh.
+pub fn has_layout(topic: &crate::bus::Topic) -> bool {
+    use crate::bus::Topic;
+    matches!(
+        topic,
+        Topic::Position | Topic::Window | Topic::Prediction { .. } | Topic::Score
+    )
+}
+
 pub mod kind {
     pub const DATA: u8 = 0;
     pub const END: u8 = 1;

@@ -13,7 +13,8 @@
 //! | a consumer's receipt of a producer's end of stream | `touchdown/<site>/done/<producer>/<consumer>` |
 //! | a consumer's credit for more of a producer's messages | `touchdown/<site>/credit/<producer>/<consumer>` |
 //!
-//! `<topic>` is `position`, `window`, `prediction/<model>` or `score`. Keeping end-of-stream on the
+//! `<topic>` is `position`, `window`, `prediction/<model>`, `score`, `error/<model>` or
+//! `accuracy` (whose "vehicle" chunk is the model: `touchdown/<site>/accuracy/<model>`). Keeping end-of-stream on the
 //! topic's root means one subscription, and so one ordered queue, carries both the data and
 //! the end of it.
 //!
@@ -40,8 +41,17 @@ pub const PIPE: &str = "@pipe";
 pub enum Topic {
     Position,
     Window,
-    Prediction { model: String },
+    Prediction {
+        model: String,
+    },
     Score,
+    /// Each prediction of one model judged against what followed (stage `error`).
+    Error {
+        model: String,
+    },
+    /// Each model's accuracy over spans of the run (stage `accuracy`), keyed by model instead
+    /// of vehicle: `touchdown/<site>/accuracy/<model>`.
+    Accuracy,
 }
 
 impl Topic {
@@ -52,6 +62,8 @@ impl Topic {
             Topic::Window => "window",
             Topic::Prediction { .. } => "prediction",
             Topic::Score => "score",
+            Topic::Error { .. } => "error",
+            Topic::Accuracy => "accuracy",
         }
     }
 
@@ -168,6 +180,7 @@ impl fmt::Display for Topic {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Topic::Prediction { model } => write!(f, "prediction/{model}"),
+            Topic::Error { model } => write!(f, "error/{model}"),
             other => f.write_str(other.kind()),
         }
     }
@@ -186,14 +199,21 @@ impl FromStr for Topic {
             None if s == "position" => Ok(Topic::Position),
             None if s == "window" => Ok(Topic::Window),
             None if s == "score" => Ok(Topic::Score),
+            None if s == "accuracy" => Ok(Topic::Accuracy),
             Some(("prediction", model)) => {
                 validate_id("model", model)?;
                 Ok(Topic::Prediction {
                     model: model.to_string(),
                 })
             }
+            Some(("error", model)) => {
+                validate_id("model", model)?;
+                Ok(Topic::Error {
+                    model: model.to_string(),
+                })
+            }
             _ => Err(bad(
-                "expected position, window, prediction/<model> or score",
+                "expected position, window, prediction/<model>, score, error/<model> or accuracy",
             )),
         }
     }

@@ -76,6 +76,11 @@ pub enum BuildError {
         type_name: String,
         want: &'static str,
     },
+    #[error("{type_name} needs inputs {want}")]
+    Inputs {
+        type_name: String,
+        want: &'static str,
+    },
     /// A config value `problems()` would have refused (a config built without a pipeline).
     #[error("{key} = {value} must be in {range}")]
     OutOfRange {

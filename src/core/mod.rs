@@ -1,5 +1,6 @@
 //! The bottom layer: what everything else speaks in.
 
+pub mod future;
 pub mod geodesy;
 pub mod locate;
 pub mod msg;

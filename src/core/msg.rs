@@ -200,6 +200,96 @@ impl Message for Score {
     const SCHEMA: &'static str = "touchdown.score.v1";
 }
 
+/// How a prediction was judged against what really followed it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// The ten points that followed were all there: `errors` has them.
+    Evaluated,
+    /// They never all came (the flight ended, a gap restarted the track).
+    Incomplete,
+    /// Its window was never seen, so neither was its track.
+    Orphan,
+}
+
+impl Outcome {
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Evaluated => "evaluated",
+            Outcome::Incomplete => "incomplete",
+            Outcome::Orphan => "orphan",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        [Outcome::Evaluated, Outcome::Incomplete, Outcome::Orphan]
+            .into_iter()
+            .find(|o| o.name() == s)
+    }
+}
+
+/// One prediction judged against what really followed it (stage `error`), on
+/// `touchdown/<site>/error/<model>/<vehicle>` and in the Parquet table `error`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PredictionError {
+    pub site: String,
+    pub vehicle: String,
+    pub frame: String,
+    pub model: String,
+    pub model_version: String,
+    pub window_seq: u64,
+    pub t_last_ns: i64,
+    pub dt: f64,
+    pub outcome: Outcome,
+    /// Per point k = 1..10, the distance of prediction and truth (evaluated only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub errors: Option<[f64; HORIZON]>,
+    /// Per point, prediction minus truth on each axis (evaluated only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diffs: Option<[Point; HORIZON]>,
+    /// What really followed, resampled at `dt` (evaluated only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<[Point; HORIZON]>,
+    pub window_created_ns: i64,
+    pub predicted_ns: i64,
+    /// Wall-clock time the truth was complete and the prediction judged, ns.
+    pub judged_ns: i64,
+}
+
+impl Message for PredictionError {
+    const SCHEMA: &'static str = "touchdown.error.v1";
+}
+
+/// One model's accuracy over a span of a run (stage `accuracy`), every few seconds on
+/// `touchdown/<site>/accuracy/<model>` and in the Parquet table `accuracy`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Accuracy {
+    pub site: String,
+    pub model: String,
+    /// `since_start`, or `recent` (the last `seconds`).
+    pub span: String,
+    /// Seconds the span covers: since the first judged prediction, or the configured window.
+    pub seconds: f64,
+    /// Judged predictions in the span, by outcome.
+    pub predictions: u64,
+    pub evaluated: u64,
+    pub incomplete: u64,
+    pub orphan: u64,
+    /// Per point k = 1..10, the mean error of the evaluated ones (none evaluated: absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub per_point: Option<[f64; HORIZON]>,
+    /// Their average displacement error: the mean of `per_point`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ade: Option<f64>,
+    pub at_ns: i64,
+}
+
+impl Message for Accuracy {
+    const SCHEMA: &'static str = "touchdown.accuracy.v1";
+}
+
 /// End of stream from one producer on one topic, published on the topic's root key.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -277,12 +367,17 @@ pub fn now_ns() -> i64 {
 }
 
 /// A data message of any kind, owned: what a backend without an encoding hands over.
+// A judgement carries its truth and differences (about 700 bytes); an in-memory delivery is
+// already boxed (`Payload::Value`), so the enum's size costs a copy, not an allocation.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum AnyMessage {
     Position(Position),
     Window(Window),
     Prediction(Prediction),
     Score(Score),
+    PredictionError(PredictionError),
+    Accuracy(Accuracy),
 }
 
 /// A data message of any kind, borrowed: what a component publishes.
@@ -292,6 +387,8 @@ pub enum Outgoing<'a> {
     Window(&'a Window),
     Prediction(&'a Prediction),
     Score(&'a Score),
+    PredictionError(&'a PredictionError),
+    Accuracy(&'a Accuracy),
 }
 
 impl AnyMessage {
@@ -302,6 +399,8 @@ impl AnyMessage {
             AnyMessage::Window(w) => Outgoing::Window(w),
             AnyMessage::Prediction(p) => Outgoing::Prediction(p),
             AnyMessage::Score(s) => Outgoing::Score(s),
+            AnyMessage::PredictionError(e) => Outgoing::PredictionError(e),
+            AnyMessage::Accuracy(a) => Outgoing::Accuracy(a),
         }
     }
 
@@ -311,6 +410,8 @@ impl AnyMessage {
             AnyMessage::Window(_) => Window::SCHEMA,
             AnyMessage::Prediction(_) => Prediction::SCHEMA,
             AnyMessage::Score(_) => Score::SCHEMA,
+            AnyMessage::PredictionError(_) => PredictionError::SCHEMA,
+            AnyMessage::Accuracy(_) => Accuracy::SCHEMA,
         }
     }
 }
@@ -323,6 +424,8 @@ impl Outgoing<'_> {
             Outgoing::Window(m) => m.encode(),
             Outgoing::Prediction(m) => m.encode(),
             Outgoing::Score(m) => m.encode(),
+            Outgoing::PredictionError(m) => m.encode(),
+            Outgoing::Accuracy(m) => m.encode(),
         }
     }
 
@@ -332,11 +435,13 @@ impl Outgoing<'_> {
             Outgoing::Window(m) => AnyMessage::Window((*m).clone()),
             Outgoing::Prediction(m) => AnyMessage::Prediction((*m).clone()),
             Outgoing::Score(m) => AnyMessage::Score((*m).clone()),
+            Outgoing::PredictionError(m) => AnyMessage::PredictionError((*m).clone()),
+            Outgoing::Accuracy(m) => AnyMessage::Accuracy((*m).clone()),
         }
     }
 }
 
-/// The four data messages (not the control ones): what components send and receive.
+/// The data messages (not the control ones): what components send and receive.
 pub trait Data: Message + Clone {
     fn outgoing(&self) -> Outgoing<'_>;
     /// The message if `m` is one of this type.
@@ -362,6 +467,8 @@ data!(Position);
 data!(Window);
 data!(Prediction);
 data!(Score);
+data!(PredictionError);
+data!(Accuracy);
 
 #[cfg(test)]
 mod tests {
@@ -454,6 +561,50 @@ mod tests {
         });
         check_schema(&Probe {
             probe_from: "x".into(),
+        });
+        let judged = PredictionError {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            model: "cv".into(),
+            model_version: "cv-1".into(),
+            window_seq: 3,
+            t_last_ns: 4,
+            dt: 0.1,
+            outcome: Outcome::Evaluated,
+            errors: Some([0.5; HORIZON]),
+            diffs: Some([[0.1, -0.2, 0.3]; HORIZON]),
+            truth: Some([[1.0, 2.0, 3.0]; HORIZON]),
+            window_created_ns: 5,
+            predicted_ns: 6,
+            judged_ns: 7,
+        };
+        check_schema(&judged);
+        check_schema(&PredictionError {
+            outcome: Outcome::Orphan,
+            errors: None,
+            diffs: None,
+            truth: None,
+            ..judged
+        });
+        let acc = Accuracy {
+            site: "s".into(),
+            model: "cv".into(),
+            span: "since_start".into(),
+            seconds: 12.5,
+            predictions: 4,
+            evaluated: 3,
+            incomplete: 1,
+            orphan: 0,
+            per_point: Some([0.25; HORIZON]),
+            ade: Some(0.25),
+            at_ns: 9,
+        };
+        check_schema(&acc);
+        check_schema(&Accuracy {
+            per_point: None,
+            ade: None,
+            ..acc
         });
         check_schema(&Stats {
             site: "s".into(),

@@ -6,6 +6,8 @@
 //! | `window` | every window | `schemas/parquet/window.v2.json` |
 //! | `prediction` | every prediction of every model | `schemas/parquet/prediction.v1.json` |
 //! | `score` | every discriminator score | `schemas/parquet/score.v1.json` |
+//! | `error` | every prediction judged against what followed | `schemas/parquet/error.v1.json` |
+//! | `accuracy` | each model's accuracy, every few seconds | `schemas/parquet/accuracy.v1.json` |
 //!
 //! Point lists are `fixed_size_list<double>[10]` columns `x`, `y`, `z` (oldest/nearest first).
 //! The schema files are checked against these definitions by a test. v2 of `position` and
@@ -27,7 +29,9 @@ use std::path::{Path, PathBuf};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use thiserror::Error;
 
-use crate::core::msg::{HORIZON, Point, Position, Prediction, Score, Window};
+use crate::core::msg::{
+    Accuracy, HORIZON, Outcome, Point, Position, Prediction, PredictionError, Score, Window,
+};
 
 /// A message kind stored as a Parquet table.
 pub trait Row: Sized + Send + 'static {
@@ -546,6 +550,242 @@ impl Row for Score {
     }
 }
 
+fn opt_f64f(name: &str) -> Field {
+    Field::new(name, DataType::Float64, true)
+}
+
+/// One axis of every row's optional 10 points, as a nullable list column.
+fn opt_axis(rows: &[Option<[Point; HORIZON]>], axis: usize) -> ArrayRef {
+    flat_list(
+        rows.iter()
+            .map(|r| r.map(|pts| pts.iter().map(|p| p[axis]).collect())),
+    )
+}
+
+/// A nullable list column of exactly 10 numbers per row, back to arrays.
+fn read_ten(b: &RecordBatch, name: &str) -> Result<Vec<Option<[f64; HORIZON]>>, String> {
+    read_flat_list(b, name)?
+        .into_iter()
+        .enumerate()
+        .map(|(i, v)| match v {
+            None => Ok(None),
+            Some(v) if v.len() == HORIZON => Ok(Some(std::array::from_fn(|k| v[k]))),
+            Some(v) => Err(format!("row {i}: {name} has {} numbers", v.len())),
+        })
+        .collect()
+}
+
+/// Three nullable per-axis list columns (`<prefix>x`, …) back to optional points.
+fn read_axes(b: &RecordBatch, prefix: &str) -> Result<Vec<Option<[Point; HORIZON]>>, String> {
+    let cols: Vec<_> = ["x", "y", "z"]
+        .iter()
+        .map(|a| read_ten(b, &format!("{prefix}{a}")))
+        .collect::<Result<_, _>>()?;
+    (0..b.num_rows())
+        .map(|i| match (cols[0][i], cols[1][i], cols[2][i]) {
+            (Some(x), Some(y), Some(z)) => Ok(Some(std::array::from_fn(|k| [x[k], y[k], z[k]]))),
+            (None, None, None) => Ok(None),
+            _ => Err(format!(
+                "row {i}: {prefix}x, y, z are not all set or all null"
+            )),
+        })
+        .collect()
+}
+
+impl Row for PredictionError {
+    const TABLE: &'static str = "error";
+
+    fn schema() -> SchemaRef {
+        Arc::new(Schema::new(vec![
+            utf8("site"),
+            utf8("vehicle"),
+            utf8("frame"),
+            utf8("model"),
+            utf8("model_version"),
+            u64f("window_seq"),
+            i64f("t_last_ns"),
+            f64f("dt"),
+            // evaluated, incomplete or orphan; the lists below are null unless evaluated.
+            utf8("outcome"),
+            // Per point k = 1..10: the distance of prediction and truth.
+            list_field("errors"),
+            // Per point, prediction minus truth on each axis.
+            list_field("diff_x"),
+            list_field("diff_y"),
+            list_field("diff_z"),
+            // What really followed, resampled at dt.
+            list_field("truth_x"),
+            list_field("truth_y"),
+            list_field("truth_z"),
+            i64f("window_created_ns"),
+            i64f("predicted_ns"),
+            i64f("judged_ns"),
+        ]))
+    }
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError> {
+        let diffs: Vec<_> = rows.iter().map(|r| r.diffs).collect();
+        let truth: Vec<_> = rows.iter().map(|r| r.truth).collect();
+        RecordBatch::try_new(
+            Self::schema(),
+            vec![
+                strings(rows.iter().map(|r| r.site.as_str())),
+                strings(rows.iter().map(|r| r.vehicle.as_str())),
+                strings(rows.iter().map(|r| r.frame.as_str())),
+                strings(rows.iter().map(|r| r.model.as_str())),
+                strings(rows.iter().map(|r| r.model_version.as_str())),
+                u64s(rows.iter().map(|r| r.window_seq)),
+                i64s(rows.iter().map(|r| r.t_last_ns)),
+                f64s(rows.iter().map(|r| r.dt)),
+                strings(rows.iter().map(|r| r.outcome.name())),
+                flat_list(rows.iter().map(|r| r.errors.map(|e| e.to_vec()))),
+                opt_axis(&diffs, 0),
+                opt_axis(&diffs, 1),
+                opt_axis(&diffs, 2),
+                opt_axis(&truth, 0),
+                opt_axis(&truth, 1),
+                opt_axis(&truth, 2),
+                i64s(rows.iter().map(|r| r.window_created_ns)),
+                i64s(rows.iter().map(|r| r.predicted_ns)),
+                i64s(rows.iter().map(|r| r.judged_ns)),
+            ],
+        )
+    }
+
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+        let (site, vehicle, frame) = (
+            string_col(b, "site")?,
+            string_col(b, "vehicle")?,
+            string_col(b, "frame")?,
+        );
+        let (model, version, outcome) = (
+            string_col(b, "model")?,
+            string_col(b, "model_version")?,
+            string_col(b, "outcome")?,
+        );
+        let (seq, t_last, dt) = (
+            u64_col(b, "window_seq")?,
+            i64_col(b, "t_last_ns")?,
+            f64_col(b, "dt")?,
+        );
+        let (wc, pr, jd) = (
+            i64_col(b, "window_created_ns")?,
+            i64_col(b, "predicted_ns")?,
+            i64_col(b, "judged_ns")?,
+        );
+        let errors = read_ten(b, "errors")?;
+        let diffs = read_axes(b, "diff_")?;
+        let truth = read_axes(b, "truth_")?;
+        (0..b.num_rows())
+            .map(|i| {
+                let o = outcome.value(i);
+                Ok(PredictionError {
+                    site: site.value(i).to_string(),
+                    vehicle: vehicle.value(i).to_string(),
+                    frame: frame.value(i).to_string(),
+                    model: model.value(i).to_string(),
+                    model_version: version.value(i).to_string(),
+                    window_seq: seq.value(i),
+                    t_last_ns: t_last.value(i),
+                    dt: dt.value(i),
+                    outcome: Outcome::parse(o).ok_or_else(|| format!("row {i}: outcome {o:?}"))?,
+                    errors: errors[i],
+                    diffs: diffs[i],
+                    truth: truth[i],
+                    window_created_ns: wc.value(i),
+                    predicted_ns: pr.value(i),
+                    judged_ns: jd.value(i),
+                })
+            })
+            .collect()
+    }
+
+    fn wall_ns(&self) -> i64 {
+        self.judged_ns
+    }
+}
+
+impl Row for Accuracy {
+    const TABLE: &'static str = "accuracy";
+
+    fn schema() -> SchemaRef {
+        Arc::new(Schema::new(vec![
+            utf8("site"),
+            utf8("model"),
+            // since_start, or recent (the last `seconds`).
+            utf8("span"),
+            f64f("seconds"),
+            u64f("predictions"),
+            u64f("evaluated"),
+            u64f("incomplete"),
+            u64f("orphan"),
+            // Per point k = 1..10, the mean error; null when none was evaluated.
+            list_field("per_point"),
+            opt_f64f("ade"),
+            i64f("at_ns"),
+        ]))
+    }
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError> {
+        RecordBatch::try_new(
+            Self::schema(),
+            vec![
+                strings(rows.iter().map(|r| r.site.as_str())),
+                strings(rows.iter().map(|r| r.model.as_str())),
+                strings(rows.iter().map(|r| r.span.as_str())),
+                f64s(rows.iter().map(|r| r.seconds)),
+                u64s(rows.iter().map(|r| r.predictions)),
+                u64s(rows.iter().map(|r| r.evaluated)),
+                u64s(rows.iter().map(|r| r.incomplete)),
+                u64s(rows.iter().map(|r| r.orphan)),
+                flat_list(rows.iter().map(|r| r.per_point.map(|p| p.to_vec()))),
+                Arc::new(Float64Array::from_iter(rows.iter().map(|r| r.ade))),
+                i64s(rows.iter().map(|r| r.at_ns)),
+            ],
+        )
+    }
+
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+        let (site, model, span) = (
+            string_col(b, "site")?,
+            string_col(b, "model")?,
+            string_col(b, "span")?,
+        );
+        let seconds = f64_col(b, "seconds")?;
+        let (n, ev, inc, orph) = (
+            u64_col(b, "predictions")?,
+            u64_col(b, "evaluated")?,
+            u64_col(b, "incomplete")?,
+            u64_col(b, "orphan")?,
+        );
+        let per_point = read_ten(b, "per_point")?;
+        let ade = b
+            .column_by_name("ade")
+            .and_then(|c| c.as_any().downcast_ref::<Float64Array>())
+            .ok_or("column \"ade\" missing or not double")?;
+        let at = i64_col(b, "at_ns")?;
+        Ok((0..b.num_rows())
+            .map(|i| Accuracy {
+                site: site.value(i).to_string(),
+                model: model.value(i).to_string(),
+                span: span.value(i).to_string(),
+                seconds: seconds.value(i),
+                predictions: n.value(i),
+                evaluated: ev.value(i),
+                incomplete: inc.value(i),
+                orphan: orph.value(i),
+                per_point: per_point[i],
+                ade: (!ade.is_null(i)).then(|| ade.value(i)),
+                at_ns: at.value(i),
+            })
+            .collect())
+    }
+
+    fn wall_ns(&self) -> i64 {
+        self.at_ns
+    }
+}
+
 /// A table's schema as the JSON of `schemas/parquet/<table>.v<N>.json`.
 pub fn schema_json(schema: &Schema) -> serde_json::Value {
     fn ty(dt: &DataType) -> serde_json::Value {
@@ -663,8 +903,56 @@ mod tests {
     }
 
     #[test]
-    fn all_four_tables_round_trip_through_arrow() {
+    fn every_table_round_trips_through_arrow() {
         round_trip(vec![prediction(true), prediction(false)]);
+        let judged = PredictionError {
+            site: "s".into(),
+            vehicle: "v".into(),
+            frame: "site-enu".into(),
+            model: "cv".into(),
+            model_version: "cv-1".into(),
+            window_seq: 3,
+            t_last_ns: -4,
+            dt: 0.1,
+            outcome: Outcome::Evaluated,
+            errors: Some(std::array::from_fn(|k| k as f64 * 0.5)),
+            diffs: Some(std::array::from_fn(|k| [k as f64, -1.0, 0.25])),
+            truth: Some(std::array::from_fn(|k| [1.0, k as f64, 3.0])),
+            window_created_ns: 5,
+            predicted_ns: 6,
+            judged_ns: 7,
+        };
+        round_trip(vec![
+            judged.clone(),
+            PredictionError {
+                outcome: Outcome::Incomplete,
+                errors: None,
+                diffs: None,
+                truth: None,
+                ..judged
+            },
+        ]);
+        let acc = Accuracy {
+            site: "s".into(),
+            model: "gan".into(),
+            span: "recent".into(),
+            seconds: 600.0,
+            predictions: 9,
+            evaluated: 7,
+            incomplete: 1,
+            orphan: 1,
+            per_point: Some(std::array::from_fn(|k| 0.01 * k as f64)),
+            ade: Some(0.045),
+            at_ns: 11,
+        };
+        round_trip(vec![
+            acc.clone(),
+            Accuracy {
+                per_point: None,
+                ade: None,
+                ..acc
+            },
+        ]);
         round_trip(
             (0..3)
                 .map(|i| Position {
@@ -716,6 +1004,12 @@ mod tests {
             (Window::TABLE, Window::VERSION, Window::schema()),
             (Prediction::TABLE, Prediction::VERSION, Prediction::schema()),
             (Score::TABLE, Score::VERSION, Score::schema()),
+            (
+                PredictionError::TABLE,
+                PredictionError::VERSION,
+                PredictionError::schema(),
+            ),
+            (Accuracy::TABLE, Accuracy::VERSION, Accuracy::schema()),
         ] {
             let want = serde_json::json!({
                 "table": table,

@@ -20,7 +20,7 @@ use zenoh::Wait;
 use crate::bus::topic::{PREFIX, stats_all};
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{BusConfig, BusError, Mode, Topic};
-use crate::core::msg::{Message, Position, Stats};
+use crate::core::msg::{Accuracy, Message, Position, Stats};
 
 /// Rates are over this last stretch of time.
 const RATE_WINDOW: Duration = Duration::from_secs(5);
@@ -48,6 +48,8 @@ pub struct Seen {
     heard: BTreeMap<String, Instant>,
     /// The pipeline's components, with the host each runs on: those not heard are missing.
     expected: BTreeMap<String, Option<String>>,
+    /// The latest accuracy figure of each (model, span), from stage `accuracy`.
+    accuracy: BTreeMap<(String, String), Accuracy>,
     /// Samples on watched keys that did not decode.
     pub undecoded: u64,
 }
@@ -95,6 +97,8 @@ pub struct Snapshot {
     pub components: Vec<Stats>,
     /// Components of the pipeline not heard from, or silent for too long (not after they ended).
     pub missing: Vec<MissingView>,
+    /// Each model's latest accuracy figures (since the run started, recent), by model then span.
+    pub accuracy: Vec<Accuracy>,
     pub undecoded: u64,
 }
 
@@ -113,6 +117,10 @@ impl Seen {
             v.recent.pop_front();
         }
         v.last = Some((now, p));
+    }
+
+    fn accuracy(&mut self, a: Accuracy) {
+        self.accuracy.insert((a.model.clone(), a.span.clone()), a);
     }
 
     fn stats(&mut self, s: Stats, now: Instant) {
@@ -228,6 +236,7 @@ impl Seen {
             vehicles,
             components: self.stats.values().cloned().collect(),
             missing: self.missing(now),
+            accuracy: self.accuracy.values().cloned().collect(),
             undecoded: self.undecoded,
         }
     }
@@ -316,6 +325,17 @@ impl Watch {
                     {
                         lock(&seen).prediction(model, vehicle, Instant::now());
                     }
+                }),
+            )?);
+        }
+        {
+            let seen = seen.clone();
+            // One key per model (`accuracy/<model>`); its root carries end of stream only.
+            subs.push(declare(
+                format!("{}/*", Topic::Accuracy.root(site)),
+                Box::new(move |s| match Accuracy::decode(&s.payload().to_bytes()) {
+                    Ok(a) => lock(&seen).accuracy(a),
+                    Err(_) => lock(&seen).undecoded += 1,
                 }),
             )?);
         }
@@ -419,6 +439,27 @@ pub fn render(s: &Snapshot) -> String {
             if c.ended { "  (ended)" } else { "" },
         );
     }
+    if !s.accuracy.is_empty() {
+        let _ = writeln!(
+            out,
+            "\n{:<12} {:<12} {:>9} {:>10} {:>11} {:>12} {:>12}",
+            "model", "span", "seconds", "evaluated", "incomplete", "ADE", "point 10"
+        );
+        for a in &s.accuracy {
+            let num = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+            let _ = writeln!(
+                out,
+                "{:<12} {:<12} {:>9.0} {:>10} {:>11} {:>12} {:>12}",
+                a.model,
+                a.span,
+                a.seconds,
+                a.evaluated,
+                a.incomplete + a.orphan,
+                num(a.ade),
+                num(a.per_point.map(|p| p[p.len() - 1])),
+            );
+        }
+    }
     for m in &s.missing {
         let _ = writeln!(
             out,
@@ -498,8 +539,35 @@ mod tests {
             },
             t0,
         );
+        let figure = |span: &str, ade: f64| Accuracy {
+            site: "s".into(),
+            model: "gan".into(),
+            span: span.into(),
+            seconds: 600.0,
+            predictions: 12,
+            evaluated: 10,
+            incomplete: 2,
+            orphan: 0,
+            per_point: Some([ade; 10]),
+            ade: Some(ade),
+            at_ns: 0,
+        };
+        seen.accuracy(figure("recent", 0.5));
+        seen.accuracy(figure("recent", 0.0146));
+        seen.accuracy(figure("since_start", 0.0201));
         let s = seen.snapshot("s", t0 + Duration::from_secs(1));
         assert_eq!(s.vehicles.len(), 2);
+        // The latest figure of each span, shown with the model's live ADE.
+        assert_eq!(s.accuracy.len(), 2);
+        let live = render(&s);
+        assert!(
+            live.contains("0.0146") && !live.contains("0.5000"),
+            "{live}"
+        );
+        assert!(
+            live.contains("since_start") && live.contains("0.0201"),
+            "{live}"
+        );
         let a = &s.vehicles[0];
         assert_eq!(
             (a.positions, a.last, a.last_t_ns),

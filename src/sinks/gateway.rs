@@ -19,7 +19,10 @@ use tracing::info;
 
 use crate::bus::{Payload, Topic};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
-use crate::core::msg::{AnyMessage, MsgError, Position, Prediction, Score, Window, validate_id};
+use crate::core::msg::{
+    Accuracy, AnyMessage, MsgError, Position, Prediction, PredictionError, Score, Window,
+    validate_id,
+};
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -53,6 +56,8 @@ fn decode(topic: &Topic, payload: Payload) -> Result<AnyMessage, MsgError> {
         Topic::Window => AnyMessage::Window(payload.decode::<Window>()?),
         Topic::Prediction { .. } => AnyMessage::Prediction(payload.decode::<Prediction>()?),
         Topic::Score => AnyMessage::Score(payload.decode::<Score>()?),
+        Topic::Error { .. } => AnyMessage::PredictionError(payload.decode::<PredictionError>()?),
+        Topic::Accuracy => AnyMessage::Accuracy(payload.decode::<Accuracy>()?),
     })
 }
 

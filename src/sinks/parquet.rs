@@ -26,7 +26,7 @@ use tracing::{debug, info};
 use crate::bus::Payload;
 use crate::bus::Topic;
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
-use crate::core::msg::{Data, Position, Prediction, Score, Window};
+use crate::core::msg::{Accuracy, Data, Position, Prediction, PredictionError, Score, Window};
 use crate::formats::journal::{self, Journal};
 use crate::formats::message_tables::Row;
 
@@ -128,7 +128,19 @@ impl ParquetConfig {
                 props.clone(),
                 self.clone(),
             ),
-            scores: TableWriter::new(dir.join(Score::TABLE), sink, props, self.clone()),
+            scores: TableWriter::new(
+                dir.join(Score::TABLE),
+                sink.clone(),
+                props.clone(),
+                self.clone(),
+            ),
+            errors: TableWriter::new(
+                dir.join(PredictionError::TABLE),
+                sink.clone(),
+                props.clone(),
+                self.clone(),
+            ),
+            accuracy: TableWriter::new(dir.join(Accuracy::TABLE), sink, props, self.clone()),
         })
     }
 }
@@ -398,6 +410,8 @@ pub struct ParquetSink {
     windows: TableWriter<Window>,
     predictions: TableWriter<Prediction>,
     scores: TableWriter<Score>,
+    errors: TableWriter<PredictionError>,
+    accuracy: TableWriter<Accuracy>,
 }
 
 impl ParquetSink {
@@ -407,6 +421,8 @@ impl ParquetSink {
             self.windows.deadline(),
             self.predictions.deadline(),
             self.scores.deadline(),
+            self.errors.deadline(),
+            self.accuracy.deadline(),
         ]
         .into_iter()
         .flatten()
@@ -418,14 +434,18 @@ impl ParquetSink {
         self.positions.on_time(now)?;
         self.windows.on_time(now)?;
         self.predictions.on_time(now)?;
-        self.scores.on_time(now)
+        self.scores.on_time(now)?;
+        self.errors.on_time(now)?;
+        self.accuracy.on_time(now)
     }
 
     fn finish(&mut self) -> Result<(), WriteError> {
         self.positions.finish()?;
         self.windows.finish()?;
         self.predictions.finish()?;
-        self.scores.finish()
+        self.scores.finish()?;
+        self.errors.finish()?;
+        self.accuracy.finish()
     }
 }
 
@@ -574,6 +594,8 @@ impl Component for ParquetSink {
                             decode_into(io, &mut self.predictions, m.payload)?
                         }
                         Some(Topic::Score) => decode_into(io, &mut self.scores, m.payload)?,
+                        Some(Topic::Error { .. }) => decode_into(io, &mut self.errors, m.payload)?,
+                        Some(Topic::Accuracy) => decode_into(io, &mut self.accuracy, m.payload)?,
                         None => {}
                     },
                     Recv::Timeout => self.on_time(Instant::now())?,
@@ -590,6 +612,8 @@ impl Component for ParquetSink {
             windows = self.windows.rows,
             predictions = self.predictions.rows,
             scores = self.scores.rows,
+            errors = self.errors.rows,
+            accuracy = self.accuracy.rows,
             "parquet sink done"
         );
         Ok(())

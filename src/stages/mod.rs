@@ -2,7 +2,9 @@
 //!
 //! One file per stage `type`; this registry maps the name to its config and builder.
 
+pub mod accuracy;
 pub mod cv;
+pub mod error;
 pub mod gan;
 pub mod gmr;
 pub mod prediction;
@@ -19,10 +21,13 @@ pub enum StageConfig {
     Gmr(gmr::GmrConfig),
     Gan(gan::GanConfig),
     Score(score::ScoreConfig),
+    Error(error::ErrorConfig),
+    Accuracy(accuracy::AccuracyConfig),
 }
 
 impl StageConfig {
-    pub const TYPES: &'static [&'static str] = &["window", "cv", "gmr", "gan", "score"];
+    pub const TYPES: &'static [&'static str] =
+        &["window", "cv", "gmr", "gan", "score", "error", "accuracy"];
 
     pub fn parse(type_name: &str, t: toml::Table) -> Result<Self, String> {
         let v = toml::Value::Table(t);
@@ -33,6 +38,8 @@ impl StageConfig {
             "gmr" => v.try_into().map(Self::Gmr).map_err(e),
             "gan" => v.try_into().map(Self::Gan).map_err(e),
             "score" => v.try_into().map(Self::Score).map_err(e),
+            "error" => v.try_into().map(Self::Error).map_err(e),
+            "accuracy" => v.try_into().map(Self::Accuracy).map_err(e),
             other => Err(format!(
                 "unknown stage type {other:?} (known: {:?})",
                 Self::TYPES
@@ -47,12 +54,14 @@ impl StageConfig {
             Self::Gmr(c) => c.problems(),
             Self::Gan(c) => c.problems(),
             Self::Score(c) => c.problems(),
+            Self::Error(c) => c.problems(),
+            Self::Accuracy(c) => c.problems(),
         }
     }
 
     /// Does this stage join several inputs (`inputs = [...]`)?
     pub fn joins(&self) -> bool {
-        matches!(self, Self::Score(_))
+        matches!(self, Self::Score(_) | Self::Error(_) | Self::Accuracy(_))
     }
 
     /// Samples each prediction of this stage carries (predictors that draw them).
@@ -78,6 +87,13 @@ impl StageConfig {
             Self::Window(_) => *t == Topic::Position,
             Self::Cv(_) | Self::Gmr(_) | Self::Gan(_) => *t == Topic::Window,
             Self::Score(_) => matches!(t, Topic::Window | Topic::Prediction { .. }),
+            Self::Error(_) => {
+                matches!(
+                    t,
+                    Topic::Position | Topic::Window | Topic::Prediction { .. }
+                )
+            }
+            Self::Accuracy(_) => matches!(t, Topic::Error { .. }),
         }
     }
 
@@ -87,6 +103,8 @@ impl StageConfig {
             Self::Window(_) => *t == Topic::Window,
             Self::Cv(_) | Self::Gmr(_) | Self::Gan(_) => matches!(t, Topic::Prediction { .. }),
             Self::Score(_) => *t == Topic::Score,
+            Self::Error(_) => matches!(t, Topic::Error { .. }),
+            Self::Accuracy(_) => *t == Topic::Accuracy,
         }
     }
 
@@ -97,6 +115,8 @@ impl StageConfig {
             Self::Gmr(c) => Box::new(c.build(cx)?),
             Self::Gan(c) => Box::new(c.build(cx)?),
             Self::Score(c) => Box::new(c.build(cx)?),
+            Self::Error(c) => Box::new(c.build(cx)?),
+            Self::Accuracy(c) => Box::new(c.build(cx)?),
         })
     }
 }

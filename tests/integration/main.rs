@@ -13,6 +13,7 @@ mod faults;
 mod gan_smoke;
 mod gmr_models;
 mod gmr_reference;
+mod live_accuracy;
 mod mavlink_live;
 mod moved_binary;
 mod multiprocess;

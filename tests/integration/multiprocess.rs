@@ -42,11 +42,23 @@ fn log_file(dir: &std::path::Path, id: &str) -> std::fs::File {
 /// Runs each component of the demo as its own `touchdown stage` process, with `sets` added,
 /// into `out`; returns the directory of their logs.
 fn run_stages(tag: &str, out: &std::path::Path, sets: &[&str]) -> std::path::PathBuf {
-    let ports: Vec<u16> = (0..7).map(|_| free_port()).collect();
+    let ports: Vec<u16> = (0..11).map(|_| free_port()).collect();
     let site = format!("{tag}{}", ports[0]);
     // Start consumers first, producers last, each connected to every process started before it;
     // the liveliness handshake makes the order irrelevant, so it is reversed for one of them.
-    let order = ["parquet", "score", "cv", "gmr", "gan", "window", "replay"];
+    let order = [
+        "parquet",
+        "accuracy",
+        "error-cv",
+        "error-gmr",
+        "error-gan",
+        "score",
+        "cv",
+        "gmr",
+        "gan",
+        "window",
+        "replay",
+    ];
     // Each stage's log, kept under out/ (not the temporary directory) to read after a failure.
     let logs = root().join("out/test-logs/multiprocess").join(&site);
     std::fs::create_dir_all(&logs).unwrap();

@@ -1,9 +1,10 @@
 //! `touchdown report DIR`: per-model, per-point displacement error from the Parquet tables.
 //!
-//! Every prediction is joined with the positions that actually followed: the vehicle's
-//! positions, in the order the sink received them, are resampled at the prediction's dt with
-//! the window stage's own resampler (same `max_gap`, taken from the prediction's window), and
-//! point k is compared with the grid point at `t_last + k·dt`. A prediction whose 10 future grid
+//! Every prediction is joined with the positions that actually followed
+//! ([`crate::core::future`], which stage `error` shares): the vehicle's positions, in the order
+//! the sink received them, are resampled at the prediction's dt with the window stage's own
+//! resampler (same `max_gap`, taken from the prediction's window), and point k is compared
+//! with the grid point at `t_last + k·dt`. A prediction whose 10 future grid
 //! points do not all exist (the flight ended, a gap restarted the track) is counted as
 //! `incomplete`, not used; one whose window is not in the window table is counted `orphan`.
 //! Windows are matched by (vehicle, seq, t_last_ns): a restarted window stage numbers from 0
@@ -17,8 +18,9 @@ pub mod render;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
+use crate::core::future::{Future, TrackTruth, errors};
 use crate::core::msg::{HORIZON, Point, Position, Prediction, Score, Window};
-use crate::core::resample::{Resampler, secs_to_ns};
+use crate::core::resample::secs_to_ns;
 use crate::core::stats::{MeanStd, dist};
 use crate::formats::message_tables::{Row, TableError, read_table, table_files};
 
@@ -35,19 +37,50 @@ pub struct ModelErrors {
     /// Per point k = 1..10: the distance of prediction and truth, one value per evaluated prediction.
     #[serde(skip)]
     pub errors: Vec<Vec<f64>>,
+    /// Per point: prediction minus truth on each axis, one value per evaluated prediction.
+    #[serde(skip)]
+    pub diffs: Vec<Vec<Point>>,
     pub per_point: Vec<MeanStd>,
+    /// Per axis (x, y, z), as the paper's figure shows them.
+    pub per_axis: Vec<AxisErrors>,
     pub ade: MeanStd,
     pub fde: MeanStd,
 }
 
-/// A predicted track beside what happened, for the plot.
+/// One axis's errors of one model: prediction minus truth, per point k = 1..10.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct AxisErrors {
+    pub axis: &'static str,
+    /// Mean signed error: a bias (the prediction runs ahead, high, …).
+    pub signed: Vec<MeanStd>,
+    /// Mean absolute error.
+    pub absolute: Vec<MeanStd>,
+}
+
+/// The axes, in the frame's order (`site-enu`: east, north, up).
+pub const AXES: [&str; 3] = ["x", "y", "z"];
+
+/// A whole flight and, at a few moments of it, what each model predicted: for the plot.
 #[derive(Debug, Clone)]
 pub struct Example {
     pub vehicle: String,
-    pub observed: [Point; HORIZON],
+    /// The vehicle's positions on that track: (seconds since its first, point).
+    pub track: Vec<(f64, Point)>,
+    pub moments: Vec<Moment>,
+}
+
+/// One prediction time of an example flight.
+#[derive(Debug, Clone)]
+pub struct Moment {
+    /// The window's last point's time, seconds since the flight's first position.
+    pub t_last: f64,
+    pub dt: f64,
     pub truth: [Point; HORIZON],
     pub predicted: BTreeMap<String, [Point; HORIZON]>,
 }
+
+/// Prediction times shown per example flight.
+const MOMENTS: usize = 3;
 
 #[derive(Debug, Clone)]
 pub struct Report {
@@ -56,26 +89,16 @@ pub struct Report {
     pub windows: usize,
     pub models: Vec<ModelErrors>,
     pub examples: Vec<Example>,
+    /// The unit of positions: `m` when every prediction is in `site-enu`.
+    pub unit: &'static str,
     /// Discriminator scores per scored model (and `truth`), if a score table exists.
     pub scores: Vec<(String, MeanStd)>,
     /// Lost positions and windows, by sequence number.
     pub losses: Vec<losses::SeqLosses>,
 }
 
-/// Resampled truth of one vehicle at one (dt, max_gap): grid time → point.
-fn resampled(positions: &[&Position], dt: f64, max_gap: f64) -> HashMap<i64, Point> {
-    let mut r = Resampler::new(dt, max_gap);
-    let mut out = HashMap::new();
-    for p in positions {
-        if let Ok(a) = r.push(p.t_ns, p.point()) {
-            out.extend(a.points);
-        }
-    }
-    out
-}
-
-/// How far a window's truth moved, the window's (seq, t_last_ns), and the truth.
-type Lively = (f64, (u64, i64), [Point; HORIZON]);
+/// An evaluated window of a vehicle: its (seq, t_last_ns), track, dt, and the truth after it.
+type Judged = ((u64, i64), u32, f64, [Point; HORIZON]);
 
 /// Computes the report over the tables in `dir`.
 pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
@@ -100,10 +123,12 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
         .map(|w| ((w.vehicle.as_str(), w.seq, w.t_last_ns), w))
         .collect();
 
-    let mut truth_cache: HashMap<(&str, u32, i64, i64), HashMap<i64, Point>> = HashMap::new();
+    let mut truth_cache: HashMap<(&str, u32, i64, i64), TrackTruth> = HashMap::new();
     let mut models: BTreeMap<String, ModelErrors> = BTreeMap::new();
-    // Per vehicle, the evaluated window whose truth moved farthest: the plot's candidates.
-    let mut liveliest: HashMap<&str, Lively> = HashMap::new();
+    // Per vehicle, how far its liveliest evaluated window's truth moved, and every evaluated
+    // window: the plot's candidates.
+    let mut liveliest: HashMap<&str, (f64, u32)> = HashMap::new();
+    let mut judged: HashMap<&str, Vec<Judged>> = HashMap::new();
     for pr in &predictions {
         let m = models
             .entry(pr.model.clone())
@@ -115,7 +140,9 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
                 orphan: 0,
                 unanswered: 0,
                 errors: vec![Vec::new(); HORIZON],
+                diffs: vec![Vec::new(); HORIZON],
                 per_point: Vec::new(),
+                per_axis: Vec::new(),
                 ade: MeanStd::of(&[]),
                 fde: MeanStd::of(&[]),
             });
@@ -131,56 +158,91 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
             secs_to_ns(w.max_gap),
         );
         let truth = truth_cache.entry(key).or_insert_with(|| {
-            by_vehicle
+            let mut t = TrackTruth::new(pr.dt, w.max_gap);
+            for p in by_vehicle
                 .get(&(pr.vehicle.as_str(), w.track))
-                .map(|ps| resampled(ps, pr.dt, w.max_gap))
-                .unwrap_or_default()
+                .into_iter()
+                .flatten()
+            {
+                t.push(p.t_ns, p.point());
+            }
+            t
         });
-        let dt_ns = secs_to_ns(pr.dt);
-        let future: Option<Vec<Point>> = (1..=HORIZON as i64)
-            .map(|k| truth.get(&(pr.t_last_ns + k * dt_ns)).copied())
-            .collect();
-        let Some(future) = future else {
+        // Every position is in: what is not known now never will be.
+        let Future::Known(future) = truth.future(pr.t_last_ns, secs_to_ns(pr.dt)) else {
             m.incomplete += 1;
             continue;
         };
         m.evaluated += 1;
-        for ((errs, p), f) in m.errors.iter_mut().zip(&pr.points).zip(&future) {
-            errs.push(dist(p, f));
+        let (dists, diffs) = errors(&pr.points, &future);
+        for k in 0..HORIZON {
+            m.errors[k].push(dists[k]);
+            m.diffs[k].push(diffs[k]);
         }
         let moved = dist(&future[HORIZON - 1], &w.points[HORIZON - 1]);
-        let best =
-            liveliest
-                .entry(pr.vehicle.as_str())
-                .or_insert((-1.0, (0, 0), [[0.0; 3]; HORIZON]));
+        let best = liveliest
+            .entry(pr.vehicle.as_str())
+            .or_insert((-1.0, w.track));
         if moved > best.0 {
-            *best = (
-                moved,
-                (pr.window_seq, pr.t_last_ns),
-                std::array::from_fn(|k| future[k]),
-            );
+            *best = (moved, w.track);
         }
+        judged.entry(pr.vehicle.as_str()).or_default().push((
+            (pr.window_seq, pr.t_last_ns),
+            w.track,
+            pr.dt,
+            future,
+        ));
     }
-    // Examples: the liveliest windows of the `examples` liveliest vehicles, every model on them.
-    let mut picks: Vec<(&str, Lively)> = liveliest.into_iter().collect();
+    // Examples: the `examples` vehicles whose truth moved farthest, each the whole track of
+    // that window, with every model's prediction at a few moments spread over it.
+    let mut picks: Vec<(&str, (f64, u32))> = liveliest.into_iter().collect();
     picks.sort_by(|a, b| b.1.0.total_cmp(&a.1.0).then(a.0.cmp(b.0)));
     picks.truncate(examples);
-    let mut example_rows: BTreeMap<(String, u64, i64), Example> = picks
-        .iter()
-        .filter_map(|(v, (_, (seq, t), truth))| {
-            let w = window_of.get(&(*v, *seq, *t))?;
-            let e = Example {
-                vehicle: v.to_string(),
-                observed: w.points,
-                truth: *truth,
+    let mut example_list: Vec<Example> = Vec::new();
+    let mut moment_of: HashMap<(&str, u64, i64), (usize, usize)> = HashMap::new();
+    for (v, (_, track)) in &picks {
+        let Some(ps) = by_vehicle.get(&(*v, *track)) else {
+            continue;
+        };
+        let Some(t0) = ps.iter().map(|p| p.t_ns).min() else {
+            continue;
+        };
+        let secs = |t: i64| (t - t0) as f64 / 1e9;
+        let mut own: Vec<&Judged> = judged
+            .get(v)
+            .map(|j| j.iter().filter(|j| j.1 == *track).collect())
+            .unwrap_or_default();
+        own.sort_by_key(|j| j.0.1);
+        own.dedup_by_key(|j| j.0);
+        let mut moments = Vec::new();
+        for i in 0..MOMENTS.min(own.len()) {
+            // Evenly inside the track: at 1/4, 2/4, 3/4 of its evaluated windows.
+            let j = own[(own.len() * (i + 1)) / (MOMENTS + 1)];
+            if moments.iter().any(|m: &Moment| m.t_last == secs(j.0.1)) {
+                continue;
+            }
+            moment_of.insert((*v, j.0.0, j.0.1), (example_list.len(), moments.len()));
+            moments.push(Moment {
+                t_last: secs(j.0.1),
+                dt: j.2,
+                truth: j.3,
                 predicted: BTreeMap::new(),
-            };
-            Some(((v.to_string(), *seq, *t), e))
-        })
-        .collect();
+            });
+        }
+        let mut track_points: Vec<(f64, Point)> =
+            ps.iter().map(|p| (secs(p.t_ns), p.point())).collect();
+        track_points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        example_list.push(Example {
+            vehicle: v.to_string(),
+            track: track_points,
+            moments,
+        });
+    }
     for pr in &predictions {
-        if let Some(e) = example_rows.get_mut(&(pr.vehicle.clone(), pr.window_seq, pr.t_last_ns)) {
-            e.predicted.insert(pr.model.clone(), pr.points);
+        if let Some(&(e, m)) = moment_of.get(&(pr.vehicle.as_str(), pr.window_seq, pr.t_last_ns)) {
+            example_list[e].moments[m]
+                .predicted
+                .insert(pr.model.clone(), pr.points);
         }
     }
     let mut answered: HashMap<&str, std::collections::HashSet<(&str, u64, i64)>> = HashMap::new();
@@ -214,6 +276,23 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
         .into_values()
         .map(|mut m| {
             m.per_point = m.errors.iter().map(|e| MeanStd::of(e)).collect();
+            m.per_axis = AXES
+                .iter()
+                .enumerate()
+                .map(|(a, axis)| {
+                    let of = |f: fn(f64) -> f64| -> Vec<MeanStd> {
+                        m.diffs
+                            .iter()
+                            .map(|d| MeanStd::of(&d.iter().map(|p| f(p[a])).collect::<Vec<_>>()))
+                            .collect()
+                    };
+                    AxisErrors {
+                        axis,
+                        signed: of(|v| v),
+                        absolute: of(f64::abs),
+                    }
+                })
+                .collect();
             let all: Vec<f64> = (0..m.evaluated)
                 .map(|i| m.errors.iter().map(|e| e[i]).sum::<f64>() / HORIZON as f64)
                 .collect();
@@ -232,13 +311,19 @@ pub fn compute(dir: &Path, examples: usize) -> Result<Report, TableError> {
         .into_iter()
         .map(|(m, v)| (m, MeanStd::of(&v)))
         .collect();
+    let unit = if predictions.iter().all(|p| p.frame == "site-enu") {
+        "m"
+    } else {
+        "frame units"
+    };
     Ok(Report {
+        unit,
         scores,
         losses,
         dir: dir.to_path_buf(),
         positions: positions.len(),
         windows: windows.len(),
         models,
-        examples: example_rows.into_values().collect(),
+        examples: example_list,
     })
 }

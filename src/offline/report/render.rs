@@ -49,9 +49,27 @@ impl Table<'_> {
 
 pub fn render(r: &Report, format: Format) -> String {
     match format {
-        Format::Markdown => markdown(r) + &losses_markdown(r) + &scores_markdown(r),
+        Format::Markdown => {
+            markdown(r) + &axes_markdown(r) + &losses_markdown(r) + &scores_markdown(r)
+        }
         Format::Csv => csv(r),
         Format::Json => json(r),
+    }
+}
+
+/// Enough decimals that the smallest mean error shows 2 significant digits (demo flights are
+/// in metres with millimetre errors at the first point; the simulated sets are in the tens).
+fn decimals(r: &Report) -> usize {
+    let smallest = r
+        .models
+        .iter()
+        .flat_map(|m| m.per_point.iter().map(|v| v.mean))
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    if smallest.is_finite() {
+        (1.0 - smallest.log10().floor()).clamp(2.0, 6.0) as usize
+    } else {
+        3
     }
 }
 
@@ -63,7 +81,11 @@ fn markdown(r: &Report) -> String {
         r.windows,
         r.models.len()
     );
-    s.push_str("Per-point displacement error (mean ± sample std over evaluated predictions, frame units):\n\n");
+    let _ = write!(
+        s,
+        "Per-point displacement error (mean ± sample std over evaluated predictions, {}):\n\n",
+        r.unit
+    );
     let t = Table {
         columns: r
             .models
@@ -75,20 +97,7 @@ fn markdown(r: &Report) -> String {
             ("FDE", r.models.iter().map(|m| m.fde).collect()),
         ],
     };
-    // Enough decimals that the smallest mean error shows 2 significant digits (demo flights are
-    // in metres with millimetre errors at the first point; the simulated sets are in the tens).
-    let smallest = r
-        .models
-        .iter()
-        .flat_map(|m| m.per_point.iter().map(|v| v.mean))
-        .filter(|v| v.is_finite() && *v > 0.0)
-        .fold(f64::INFINITY, f64::min);
-    let decimals = if smallest.is_finite() {
-        (1.0 - smallest.log10().floor()).clamp(2.0, 6.0) as usize
-    } else {
-        3
-    };
-    s.push_str(&t.markdown(decimals));
+    s.push_str(&t.markdown(decimals(r)));
     s.push_str("\n| count |");
     for m in &r.models {
         let _ = write!(s, " {} |", m.model);
@@ -110,6 +119,42 @@ fn markdown(r: &Report) -> String {
             let _ = write!(s, " {} |", f(m));
         }
         s.push('\n');
+    }
+    s
+}
+
+/// Per axis, per point: mean signed and mean absolute error of each model, as the paper's
+/// figure shows them (a signed mean away from 0 is a bias).
+fn axes_markdown(r: &Report) -> String {
+    let mut s = format!(
+        "\nPer-axis error, prediction minus truth ({}): mean signed / mean absolute:\n",
+        r.unit
+    );
+    let d = decimals(r);
+    for (a, axis) in super::AXES.iter().enumerate() {
+        let _ = write!(s, "\n| {axis}, point |");
+        for m in &r.models {
+            let _ = write!(s, " {} |", m.model);
+        }
+        s.push_str("\n|---|");
+        s.push_str(&"---|".repeat(r.models.len()));
+        s.push('\n');
+        for k in 0..HORIZON {
+            let _ = write!(s, "| {} |", k + 1);
+            for m in &r.models {
+                match m.per_axis.get(a) {
+                    Some(e) => {
+                        let _ = write!(
+                            s,
+                            " {:+.d$} / {:.d$} |",
+                            e.signed[k].mean, e.absolute[k].mean
+                        );
+                    }
+                    None => s.push_str(" - |"),
+                }
+            }
+            s.push('\n');
+        }
     }
     s
 }
@@ -153,7 +198,15 @@ fn csv(r: &Report) -> String {
             .iter()
             .enumerate()
             .map(|(k, v)| ((k + 1).to_string(), *v))
-            .chain([("ade".to_string(), m.ade), ("fde".to_string(), m.fde)]);
+            .chain([("ade".to_string(), m.ade), ("fde".to_string(), m.fde)])
+            .chain(m.per_axis.iter().flat_map(|a| {
+                (0..HORIZON).flat_map(move |k| {
+                    [
+                        (format!("{}_signed_{}", a.axis, k + 1), a.signed[k]),
+                        (format!("{}_abs_{}", a.axis, k + 1), a.absolute[k]),
+                    ]
+                })
+            }));
         for (metric, v) in rows {
             let _ = writeln!(
                 s,
@@ -170,6 +223,7 @@ fn json(r: &Report) -> String {
         "dir": r.dir,
         "positions": r.positions,
         "windows": r.windows,
+        "unit": r.unit,
         "models": r.models,
         "losses": r.losses,
         "scores": r.scores.iter().map(|(m, v)| serde_json::json!({"scored": m, "score": v})).collect::<Vec<_>>(),
