@@ -461,7 +461,19 @@ fn the_live_demo_runs_end_to_end_and_watch_sees_it() {
         .collect();
     assert_eq!(
         components,
-        ["cv", "gan", "gmr", "mavlink", "parquet", "score", "window"],
+        [
+            "accuracy",
+            "cv",
+            "error-cv",
+            "error-gan",
+            "error-gmr",
+            "gan",
+            "gmr",
+            "mavlink",
+            "parquet",
+            "score",
+            "window"
+        ],
         "{snap}"
     );
 
@@ -545,6 +557,22 @@ fn the_readme_live_demo_commands_run_as_written() {
                 (1..=6).all(|i| s.contains(&format!("sys{i} ")))
                     && s.contains("window")
                     && s.contains("gan=")
+            })
+        },
+    );
+    // Stage `accuracy` publishes every 5 s once predictions have been judged: watch shows each
+    // model's live ADE, since the run started and over the last 10 minutes.
+    wait_until(
+        "watch to show each model's live accuracy",
+        Duration::from_secs(60),
+        || {
+            std::fs::read_to_string(&screen).is_ok_and(|s| {
+                ["cv", "gmr", "gan"].iter().all(|m| {
+                    s.lines().any(|l| {
+                        let mut w = l.split_whitespace();
+                        w.next() == Some(m) && w.next() == Some("since_start")
+                    })
+                }) && s.contains("recent")
             })
         },
     );
