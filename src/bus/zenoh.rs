@@ -733,7 +733,7 @@ impl Publish for Output {
         let key = self.topic.pipe_key(&self.site, vehicle);
         let put = self
             .session
-            .put(key.clone(), payload.clone())
+            .put(key.as_str(), payload.clone())
             .encoding(self.encoding.clone())
             .congestion_control(CongestionControl::Block);
         let put = match number {
@@ -750,7 +750,7 @@ impl Publish for Output {
         }
         let key = self.topic.key(&self.site, vehicle);
         self.session
-            .put(key.clone(), payload)
+            .put(key.as_str(), payload)
             .encoding(self.encoding.clone())
             .congestion_control(self.apps)
             .wait()
