@@ -247,7 +247,7 @@ impl Iceoryx2Bus {
             Topic::Prediction { .. } => Arc::new(self.data_port::<PredictionShm>(topic)?),
             Topic::Score => Arc::new(self.data_port::<ScoreShm>(topic)?),
             // Judgements and accuracy figures are few and for applications: zenoh carries them.
-            Topic::Error { .. } | Topic::Accuracy => {
+            Topic::Error { .. } | Topic::Accuracy | Topic::Alert => {
                 return Err(BusError::NoSharedMemory {
                     topic: topic.to_string(),
                 });
@@ -661,7 +661,7 @@ impl Bus for Iceoryx2Bus {
                 self.subscribe_typed::<PredictionShm>(topic, consumer, input, queue)
             }
             Topic::Score => self.subscribe_typed::<ScoreShm>(topic, consumer, input, queue),
-            Topic::Error { .. } | Topic::Accuracy => Err(BusError::NoSharedMemory {
+            Topic::Error { .. } | Topic::Accuracy | Topic::Alert => Err(BusError::NoSharedMemory {
                 topic: topic.to_string(),
             }),
         }

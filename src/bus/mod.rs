@@ -374,7 +374,7 @@ pub trait Receipts: Send {
 
 /// The schema id of a topic's messages.
 pub fn schema_of(topic: &Topic) -> &'static str {
-    use crate::core::msg::{Accuracy, Position, Prediction, PredictionError, Score, Window};
+    use crate::core::msg::{Accuracy, Alert, Position, Prediction, PredictionError, Score, Window};
     match topic {
         Topic::Position => Position::SCHEMA,
         Topic::Window => Window::SCHEMA,
@@ -382,5 +382,6 @@ pub fn schema_of(topic: &Topic) -> &'static str {
         Topic::Score => Score::SCHEMA,
         Topic::Error { .. } => PredictionError::SCHEMA,
         Topic::Accuracy => Accuracy::SCHEMA,
+        Topic::Alert => Alert::SCHEMA,
     }
 }

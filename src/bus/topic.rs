@@ -13,7 +13,7 @@
 //! | a consumer's receipt of a producer's end of stream | `touchdown/<site>/done/<producer>/<consumer>` |
 //! | a consumer's credit for more of a producer's messages | `touchdown/<site>/credit/<producer>/<consumer>` |
 //!
-//! `<topic>` is `position`, `window`, `prediction/<model>`, `score`, `error/<model>` or
+//! `<topic>` is `position`, `window`, `prediction/<model>`, `score`, `error/<model>`, `alert` or
 //! `accuracy` (whose "vehicle" chunk is the model: `touchdown/<site>/accuracy/<model>`). Keeping end-of-stream on the
 //! topic's root means one subscription, and so one ordered queue, carries both the data and
 //! the end of it.
@@ -52,6 +52,8 @@ pub enum Topic {
     /// Each model's accuracy over spans of the run (stage `accuracy`), keyed by model instead
     /// of vehicle: `touchdown/<site>/accuracy/<model>`.
     Accuracy,
+    /// Surprise alerts (stage `surprise`): `touchdown/<site>/alert/<vehicle>`.
+    Alert,
 }
 
 impl Topic {
@@ -64,6 +66,7 @@ impl Topic {
             Topic::Score => "score",
             Topic::Error { .. } => "error",
             Topic::Accuracy => "accuracy",
+            Topic::Alert => "alert",
         }
     }
 
@@ -200,6 +203,7 @@ impl FromStr for Topic {
             None if s == "window" => Ok(Topic::Window),
             None if s == "score" => Ok(Topic::Score),
             None if s == "accuracy" => Ok(Topic::Accuracy),
+            None if s == "alert" => Ok(Topic::Alert),
             Some(("prediction", model)) => {
                 validate_id("model", model)?;
                 Ok(Topic::Prediction {
@@ -213,7 +217,7 @@ impl FromStr for Topic {
                 })
             }
             _ => Err(bad(
-                "expected position, window, prediction/<model>, score, error/<model> or accuracy",
+                "expected position, window, prediction/<model>, score, error/<model>, accuracy or alert",
             )),
         }
     }

@@ -90,6 +90,9 @@ pub enum Command {
     },
     /// Per-point displacement error of models on the paper's window files (traj_id,step,x,y,z).
     Eval(EvalArgs),
+    /// Surprise alerts measured: false alarms on held-out normal flights, and detection and delay
+    /// on the same flights perturbed (gust, aborted landing, stuck or jumping sensor), per score.
+    Alerts(AlertsArgs),
     /// Fit models.
     Fit {
         #[command(subcommand)]
@@ -258,6 +261,11 @@ pub enum ConventionArg {
 
 #[derive(Debug, Subcommand)]
 pub enum FitCommand {
+    /// A GAN's per-step spread gains (spread.json), fitted so that each step's 90% region
+    /// covers 90% on flights the GAN was not fitted on; prints coverage before and after.
+    Spread(SpreadArgs),
+    /// A GAN's surprise references (surprise.json): both scores on normal training flights.
+    Surprise(SurpriseArgs),
     /// Gaussian Mixture Regression by EM (full covariances, k-means++ start, restarts).
     Gmr {
         /// Window files (traj_id,step,x,y,z) or raw flight logs (flight_id,t,x,y,z; CSV or
@@ -289,9 +297,10 @@ pub enum FitCommand {
         restarts: usize,
         #[arg(long, default_value_t = 300)]
         max_iter: usize,
-        /// Covariance regularisation added to the diagonal in standardised units; comma-separated
-        /// values are all tried and the best on validation kept.
-        #[arg(long, value_delimiter = ',', default_value = "1e-4,1e-3,1e-2,1e-1")]
+        /// Covariance regularisation added to the diagonal in standardised units (a share of
+        /// each dimension's variance); comma-separated values are all tried and the best on
+        /// validation kept, and the grid is extended a decade past an edge the best lands on.
+        #[arg(long, value_delimiter = ',', default_value = "1e-4,1e-3,1e-2,1e-1,1")]
         reg: Vec<f64>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -489,6 +498,24 @@ pub enum FlightsCommand {
     },
     /// List the flights of a log with their row counts and time spans.
     List { input: PathBuf },
+    /// Copy a flight log with one flight perturbed from a time on (see `touchdown alerts`):
+    /// a gust, an aborted landing, a stuck or a jumping sensor.
+    Perturb {
+        #[arg(long)]
+        input: PathBuf,
+        #[arg(long)]
+        flight: String,
+        #[arg(long, value_enum)]
+        kind: touchdown::offline::perturb::Kind,
+        /// Seconds after the flight's first fix.
+        #[arg(long)]
+        at: f64,
+        /// Horizontal direction of a gust or jump, degrees from east toward north.
+        #[arg(long, default_value_t = 0.0)]
+        heading: f64,
+        #[arg(long)]
+        output: PathBuf,
+    },
     /// Write a window file (traj_id,step,x,y,z) of flights drawn from a simulated set's
     /// generating process: a fresh test set as large as you like.
     Simulate {
@@ -550,6 +577,115 @@ pub fn load(path: &Path, args: &PipelineArgs) -> Result<Pipeline> {
         });
     }
     Ok(Pipeline::load(path, &ov)?)
+}
+
+/// `touchdown fit spread`.
+#[derive(Debug, clap::Args)]
+pub struct SpreadArgs {
+    /// The GAN model directory; spread.json is written into it.
+    #[arg(long)]
+    pub gan_model: PathBuf,
+    /// Windows the gains are fitted on: window files (with --index) or raw flight logs
+    /// (resampled at the model's dt). Repeatable.
+    #[arg(long = "data", required = true)]
+    pub data: Vec<PathBuf>,
+    /// Of those, only these flights (comma-separated; all if none): flights the model was not
+    /// fitted on, such as its own held-out flights.
+    #[arg(long, value_delimiter = ',')]
+    pub fit_flights: Vec<String>,
+    /// Windows coverage is checked on, never fitted on. Repeatable.
+    #[arg(long = "val-data", required = true)]
+    pub val_data: Vec<PathBuf>,
+    #[arg(long, value_delimiter = ',')]
+    pub val_flights: Vec<String>,
+    /// For window files: windows_index.csv, to label windows by their raw flight.
+    #[arg(long)]
+    pub index: Option<PathBuf>,
+    #[arg(long, default_value_t = 0.5)]
+    pub max_gap: f64,
+    /// Keep every N-th window of a flight.
+    #[arg(long, default_value_t = 1)]
+    pub stride: usize,
+    /// Samples per window the gains are fitted with: the gan stage's 20, so the region an
+    /// application draws from one prediction's samples is the calibrated one.
+    #[arg(long, default_value_t = 20)]
+    pub fit_samples: usize,
+    /// Sample counts coverage is reported at, before and after.
+    #[arg(long, value_delimiter = ',', default_value = "20,500")]
+    pub check_samples: Vec<usize>,
+    /// The coverage each step's gain aims at.
+    #[arg(long, default_value_t = 0.9)]
+    pub target: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value = "lhs")]
+    pub noise: touchdown::core::sampling::Design,
+    /// Print the tables without writing spread.json.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+/// `touchdown fit surprise`.
+#[derive(Debug, clap::Args)]
+pub struct SurpriseArgs {
+    /// The GAN model directory (its generator, discriminator and spread.json); surprise.json is
+    /// written into it.
+    #[arg(long)]
+    pub gan_model: PathBuf,
+    /// Raw flight logs of normal flights the GAN was not fitted on. Repeatable.
+    #[arg(long = "data", required = true)]
+    pub data: Vec<PathBuf>,
+    /// Of those, only these flights (comma-separated; all if none).
+    #[arg(long, value_delimiter = ',')]
+    pub flights: Vec<String>,
+    #[arg(long, default_value_t = 0.5)]
+    pub max_gap: f64,
+    /// Samples per window, as the gan stage draws them.
+    #[arg(long, default_value_t = 20)]
+    pub samples: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value = "lhs")]
+    pub noise: touchdown::core::sampling::Design,
+    /// The score stage `surprise` alerts on unless its pipeline says otherwise.
+    #[arg(long, value_enum, default_value = "energy")]
+    pub default_score: touchdown::predict::surprise_table::ScoreKind,
+}
+
+/// `touchdown alerts`.
+#[derive(Debug, clap::Args)]
+pub struct AlertsArgs {
+    /// The GAN model directory, with its surprise.json.
+    #[arg(long)]
+    pub gan_model: PathBuf,
+    /// Raw flight logs of held-out normal flights. Repeatable.
+    #[arg(long = "data", required = true)]
+    pub data: Vec<PathBuf>,
+    /// Of those, only these flights (comma-separated; all if none).
+    #[arg(long, value_delimiter = ',')]
+    pub flights: Vec<String>,
+    /// Perturbations to measure (`none` at the same instants: alerts by chance).
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "none,gust,abort,stuck,jump"
+    )]
+    pub kinds: Vec<touchdown::offline::perturb::Kind>,
+    /// Perturbations per flight and kind, at seeded times.
+    #[arg(long, default_value_t = 20)]
+    pub per_flight: usize,
+    /// Alert when p < alpha.
+    #[arg(long, default_value_t = 0.01)]
+    pub alpha: f64,
+    #[arg(long, default_value_t = 0.5)]
+    pub max_gap: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value = "lhs")]
+    pub noise: touchdown::core::sampling::Design,
+    #[arg(long, value_enum, default_value = "markdown")]
+    pub format: Format,
 }
 
 #[cfg(test)]

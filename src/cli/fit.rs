@@ -32,7 +32,10 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
         frame,
         out,
         name,
-    } = cmd;
+    } = cmd
+    else {
+        bail!("touchdown fit: not a GMR fit");
+    };
     if reg.is_empty() || reg.iter().any(|r| !(r.is_finite() && *r >= 0.0)) {
         bail!("--reg values must be finite and >= 0");
     }
@@ -84,9 +87,11 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
         val_flights.len()
     );
     let comps = if components == "auto" {
-        let max = (train_set.len() / 100).clamp(1, 16);
+        // Full covariances of 60 dimensions are regularised, so a component needs fewer than
+        // 60 trajectories of its own; 32 is where a well-tuned mixture of the linear set lands.
+        let max = (train_set.len() / 50).clamp(1, 32);
         Components::Auto(
-            [1, 2, 3, 4, 6, 8, 12, 16]
+            [1, 2, 4, 8, 12, 16, 24, 32]
                 .into_iter()
                 .filter(|k| *k <= max)
                 .collect(),

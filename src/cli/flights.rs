@@ -42,6 +42,35 @@ pub fn execute(what: FlightsCommand) -> Result<()> {
             println!("{}: {} trajectories", output.display(), trajs.len());
             Ok(())
         }
+        FlightsCommand::Perturb {
+            input,
+            flight,
+            kind,
+            at,
+            heading,
+            output,
+        } => {
+            let mut all = touchdown::formats::flight_log::read_flights(&input, &[])?.flights;
+            let Some(f) = all.iter_mut().find(|f| f.id == flight) else {
+                bail!("no flight {flight:?} in {}", input.display());
+            };
+            let t0 = f.samples.first().map(|s| s.0).unwrap_or(0.0);
+            let p = touchdown::offline::perturb::Perturbation {
+                kind,
+                at: t0 + at,
+                heading: heading.to_radians(),
+            };
+            f.samples = p.apply(&f.samples);
+            touchdown::formats::flight_log::write_flights_parquet(&output, &all)?;
+            println!(
+                "wrote {} flights to {}: {flight} perturbed ({}) from t = {:.3} s",
+                all.len(),
+                output.display(),
+                kind.name(),
+                t0 + at
+            );
+            Ok(())
+        }
         FlightsCommand::List { input } => {
             let f = touchdown::formats::flight_log::read_flights(&input, &[])?;
             println!("flight_id,rows,t_first,t_last");

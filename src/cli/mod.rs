@@ -3,6 +3,7 @@
 
 mod args;
 mod bench;
+mod calibrate;
 mod check;
 mod eval;
 mod fit;
@@ -49,7 +50,12 @@ pub fn execute(cli: Cli) -> Result<()> {
             examples,
         } => report::execute(&dir, format, plot.as_deref(), examples),
         Command::Eval(args) => eval::execute(args),
-        Command::Fit { what } => fit::execute(what),
+        Command::Alerts(args) => calibrate::alerts(args),
+        Command::Fit { what } => match what {
+            args::FitCommand::Spread(a) => calibrate::spread(a),
+            args::FitCommand::Surprise(a) => calibrate::surprise(a),
+            gmr => fit::execute(gmr),
+        },
         Command::Bench { what } => bench::execute(what),
         Command::Flights { what } => flights::execute(what),
         Command::Mavsim(args) => mavsim::execute(args),

@@ -7,4 +7,5 @@ pub mod msg;
 pub mod resample;
 pub mod sampling;
 pub mod stats;
+pub mod surprise;
 pub mod trajectory;

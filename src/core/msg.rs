@@ -290,6 +290,40 @@ impl Message for Accuracy {
     const SCHEMA: &'static str = "touchdown.accuracy.v1";
 }
 
+/// A surprise alert (stage `surprise`): the real future of a window was more surprising under a
+/// model's samples than `alpha` of normal training windows, on `touchdown/<site>/alert/<vehicle>`
+/// and in the Parquet table `alert`. Both scores are given; `score` names the one that decided.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Alert {
+    pub site: String,
+    pub vehicle: String,
+    /// The model whose samples the future was judged under, e.g. `gan`.
+    pub model: String,
+    pub model_version: String,
+    pub window_seq: u64,
+    /// `t_last_ns` of that window; its future ended at `t_last_ns + 10·dt`.
+    pub t_last_ns: i64,
+    pub dt: f64,
+    /// `energy` or `discriminator`.
+    pub score: String,
+    /// The deciding score's p-value against normal training windows.
+    pub p_value: f64,
+    pub alpha: f64,
+    /// The truth's energy ratio among the samples (about 1 when it is like them), its p-value.
+    pub energy: f64,
+    pub energy_p: f64,
+    /// The discriminator's logit of the window followed by the truth, its p-value.
+    pub discriminator: f64,
+    pub discriminator_p: f64,
+    pub window_created_ns: i64,
+    pub alerted_ns: i64,
+}
+
+impl Message for Alert {
+    const SCHEMA: &'static str = "touchdown.alert.v1";
+}
+
 /// End of stream from one producer on one topic, published on the topic's root key.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -378,6 +412,7 @@ pub enum AnyMessage {
     Score(Score),
     PredictionError(PredictionError),
     Accuracy(Accuracy),
+    Alert(Alert),
 }
 
 /// A data message of any kind, borrowed: what a component publishes.
@@ -389,6 +424,7 @@ pub enum Outgoing<'a> {
     Score(&'a Score),
     PredictionError(&'a PredictionError),
     Accuracy(&'a Accuracy),
+    Alert(&'a Alert),
 }
 
 impl AnyMessage {
@@ -401,6 +437,7 @@ impl AnyMessage {
             AnyMessage::Score(s) => Outgoing::Score(s),
             AnyMessage::PredictionError(e) => Outgoing::PredictionError(e),
             AnyMessage::Accuracy(a) => Outgoing::Accuracy(a),
+            AnyMessage::Alert(a) => Outgoing::Alert(a),
         }
     }
 
@@ -412,6 +449,7 @@ impl AnyMessage {
             AnyMessage::Score(_) => Score::SCHEMA,
             AnyMessage::PredictionError(_) => PredictionError::SCHEMA,
             AnyMessage::Accuracy(_) => Accuracy::SCHEMA,
+            AnyMessage::Alert(_) => Alert::SCHEMA,
         }
     }
 }
@@ -426,6 +464,7 @@ impl Outgoing<'_> {
             Outgoing::Score(m) => m.encode(),
             Outgoing::PredictionError(m) => m.encode(),
             Outgoing::Accuracy(m) => m.encode(),
+            Outgoing::Alert(m) => m.encode(),
         }
     }
 
@@ -437,6 +476,7 @@ impl Outgoing<'_> {
             Outgoing::Score(m) => AnyMessage::Score((*m).clone()),
             Outgoing::PredictionError(m) => AnyMessage::PredictionError((*m).clone()),
             Outgoing::Accuracy(m) => AnyMessage::Accuracy((*m).clone()),
+            Outgoing::Alert(m) => AnyMessage::Alert((*m).clone()),
         }
     }
 }
@@ -469,6 +509,7 @@ data!(Prediction);
 data!(Score);
 data!(PredictionError);
 data!(Accuracy);
+data!(Alert);
 
 #[cfg(test)]
 mod tests {
@@ -605,6 +646,24 @@ mod tests {
             per_point: None,
             ade: None,
             ..acc
+        });
+        check_schema(&Alert {
+            site: "s".into(),
+            vehicle: "v".into(),
+            model: "gan".into(),
+            model_version: "gan-1".into(),
+            window_seq: 3,
+            t_last_ns: 4,
+            dt: 0.1,
+            score: "energy".into(),
+            p_value: 0.001,
+            alpha: 0.01,
+            energy: 4.5,
+            energy_p: 0.001,
+            discriminator: -2.0,
+            discriminator_p: 0.2,
+            window_created_ns: 5,
+            alerted_ns: 6,
         });
         check_schema(&Stats {
             site: "s".into(),

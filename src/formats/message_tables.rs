@@ -8,6 +8,7 @@
 //! | `score` | every discriminator score | `schemas/parquet/score.v1.json` |
 //! | `error` | every prediction judged against what followed | `schemas/parquet/error.v1.json` |
 //! | `accuracy` | each model's accuracy, every few seconds | `schemas/parquet/accuracy.v1.json` |
+//! | `alert` | every surprise alert | `schemas/parquet/alert.v1.json` |
 //!
 //! Point lists are `fixed_size_list<double>[10]` columns `x`, `y`, `z` (oldest/nearest first).
 //! The schema files are checked against these definitions by a test. v2 of `position` and
@@ -30,7 +31,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use thiserror::Error;
 
 use crate::core::msg::{
-    Accuracy, HORIZON, Outcome, Point, Position, Prediction, PredictionError, Score, Window,
+    Accuracy, Alert, HORIZON, Outcome, Point, Position, Prediction, PredictionError, Score, Window,
 };
 
 /// A message kind stored as a Parquet table.
@@ -786,6 +787,103 @@ impl Row for Accuracy {
     }
 }
 
+impl Row for Alert {
+    const TABLE: &'static str = "alert";
+
+    fn schema() -> SchemaRef {
+        Arc::new(Schema::new(vec![
+            utf8("site"),
+            utf8("vehicle"),
+            utf8("model"),
+            utf8("model_version"),
+            u64f("window_seq"),
+            i64f("t_last_ns"),
+            f64f("dt"),
+            // The score that alerted (energy or discriminator), its p-value and the threshold.
+            utf8("score"),
+            f64f("p_value"),
+            f64f("alpha"),
+            f64f("energy"),
+            f64f("energy_p"),
+            f64f("discriminator"),
+            f64f("discriminator_p"),
+            i64f("window_created_ns"),
+            i64f("alerted_ns"),
+        ]))
+    }
+
+    fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError> {
+        RecordBatch::try_new(
+            Self::schema(),
+            vec![
+                strings(rows.iter().map(|r| r.site.as_str())),
+                strings(rows.iter().map(|r| r.vehicle.as_str())),
+                strings(rows.iter().map(|r| r.model.as_str())),
+                strings(rows.iter().map(|r| r.model_version.as_str())),
+                u64s(rows.iter().map(|r| r.window_seq)),
+                i64s(rows.iter().map(|r| r.t_last_ns)),
+                f64s(rows.iter().map(|r| r.dt)),
+                strings(rows.iter().map(|r| r.score.as_str())),
+                f64s(rows.iter().map(|r| r.p_value)),
+                f64s(rows.iter().map(|r| r.alpha)),
+                f64s(rows.iter().map(|r| r.energy)),
+                f64s(rows.iter().map(|r| r.energy_p)),
+                f64s(rows.iter().map(|r| r.discriminator)),
+                f64s(rows.iter().map(|r| r.discriminator_p)),
+                i64s(rows.iter().map(|r| r.window_created_ns)),
+                i64s(rows.iter().map(|r| r.alerted_ns)),
+            ],
+        )
+    }
+
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+        let (site, vehicle, model, version, score) = (
+            string_col(b, "site")?,
+            string_col(b, "vehicle")?,
+            string_col(b, "model")?,
+            string_col(b, "model_version")?,
+            string_col(b, "score")?,
+        );
+        let seq = u64_col(b, "window_seq")?;
+        let (t_last, created, alerted) = (
+            i64_col(b, "t_last_ns")?,
+            i64_col(b, "window_created_ns")?,
+            i64_col(b, "alerted_ns")?,
+        );
+        let (dt, p, alpha) = (
+            f64_col(b, "dt")?,
+            f64_col(b, "p_value")?,
+            f64_col(b, "alpha")?,
+        );
+        let (energy, energy_p) = (f64_col(b, "energy")?, f64_col(b, "energy_p")?);
+        let (disc, disc_p) = (f64_col(b, "discriminator")?, f64_col(b, "discriminator_p")?);
+        Ok((0..b.num_rows())
+            .map(|i| Alert {
+                site: site.value(i).to_string(),
+                vehicle: vehicle.value(i).to_string(),
+                model: model.value(i).to_string(),
+                model_version: version.value(i).to_string(),
+                window_seq: seq.value(i),
+                t_last_ns: t_last.value(i),
+                dt: dt.value(i),
+                score: score.value(i).to_string(),
+                p_value: p.value(i),
+                alpha: alpha.value(i),
+                energy: energy.value(i),
+                energy_p: energy_p.value(i),
+                discriminator: disc.value(i),
+                discriminator_p: disc_p.value(i),
+                window_created_ns: created.value(i),
+                alerted_ns: alerted.value(i),
+            })
+            .collect())
+    }
+
+    fn wall_ns(&self) -> i64 {
+        self.alerted_ns
+    }
+}
+
 /// A table's schema as the JSON of `schemas/parquet/<table>.v<N>.json`.
 pub fn schema_json(schema: &Schema) -> serde_json::Value {
     fn ty(dt: &DataType) -> serde_json::Value {
@@ -953,6 +1051,24 @@ mod tests {
                 ..acc
             },
         ]);
+        round_trip(vec![Alert {
+            site: "s".into(),
+            vehicle: "v".into(),
+            model: "gan".into(),
+            model_version: "gan-demo".into(),
+            window_seq: 7,
+            t_last_ns: 8,
+            dt: 0.1,
+            score: "energy".into(),
+            p_value: 0.002,
+            alpha: 0.01,
+            energy: 3.5,
+            energy_p: 0.002,
+            discriminator: -1.25,
+            discriminator_p: 0.3,
+            window_created_ns: 9,
+            alerted_ns: 10,
+        }]);
         round_trip(
             (0..3)
                 .map(|i| Position {
@@ -1010,6 +1126,7 @@ mod tests {
                 PredictionError::schema(),
             ),
             (Accuracy::TABLE, Accuracy::VERSION, Accuracy::schema()),
+            (Alert::TABLE, Alert::VERSION, Alert::schema()),
         ] {
             let want = serde_json::json!({
                 "table": table,

@@ -109,6 +109,14 @@ pub fn from_flights(
 
 /// The 20-point trajectories of one flight at `dt`, exactly as the window stage sees it.
 pub fn trajectories_of(f: &LoggedFlight, dt: f64, max_gap: f64) -> Vec<Trajectory> {
+    timed_trajectories_of(f, dt, max_gap)
+        .into_iter()
+        .map(|(_, t)| t)
+        .collect()
+}
+
+/// [`trajectories_of`] with each one's `t_last_ns`: the time of its 10th point, the last observed.
+pub fn timed_trajectories_of(f: &LoggedFlight, dt: f64, max_gap: f64) -> Vec<(i64, Trajectory)> {
     let mut w = Windower::new(WindowConfig {
         dt,
         stride: 1,
@@ -151,13 +159,16 @@ pub fn trajectories_of(f: &LoggedFlight, dt: f64, max_gap: f64) -> Vec<Trajector
         .iter()
         .filter_map(|w| {
             let later = &windows[*by_t.get(&(w.t_last_ns + step))?];
-            Some(std::array::from_fn(|k| {
-                if k < HORIZON {
-                    w.points[k]
-                } else {
-                    later.points[k - HORIZON]
-                }
-            }))
+            Some((
+                w.t_last_ns,
+                std::array::from_fn(|k| {
+                    if k < HORIZON {
+                        w.points[k]
+                    } else {
+                        later.points[k - HORIZON]
+                    }
+                }),
+            ))
         })
         .collect()
 }

@@ -20,7 +20,7 @@ use zenoh::Wait;
 use crate::bus::topic::{PREFIX, stats_all};
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{BusConfig, BusError, Mode, Topic};
-use crate::core::msg::{Accuracy, Message, Position, Stats};
+use crate::core::msg::{Accuracy, Alert, Message, Position, Stats};
 
 /// Rates are over this last stretch of time.
 const RATE_WINDOW: Duration = Duration::from_secs(5);
@@ -50,6 +50,10 @@ pub struct Seen {
     expected: BTreeMap<String, Option<String>>,
     /// The latest accuracy figure of each (model, span), from stage `accuracy`.
     accuracy: BTreeMap<(String, String), Accuracy>,
+    /// The latest alerts from stage `surprise`, newest last.
+    alerts: std::collections::VecDeque<Alert>,
+    /// Alerts heard in all.
+    alerts_heard: u64,
     /// Samples on watched keys that did not decode.
     pub undecoded: u64,
 }
@@ -99,8 +103,14 @@ pub struct Snapshot {
     pub missing: Vec<MissingView>,
     /// Each model's latest accuracy figures (since the run started, recent), by model then span.
     pub accuracy: Vec<Accuracy>,
+    /// The latest alerts (at most [`ALERTS_KEPT`]), newest first, and how many were heard.
+    pub alerts: Vec<Alert>,
+    pub alerts_heard: u64,
     pub undecoded: u64,
 }
+
+/// Alerts a snapshot shows.
+pub const ALERTS_KEPT: usize = 10;
 
 impl Seen {
     fn position(&mut self, p: Position, now: Instant) {
@@ -121,6 +131,14 @@ impl Seen {
 
     fn accuracy(&mut self, a: Accuracy) {
         self.accuracy.insert((a.model.clone(), a.span.clone()), a);
+    }
+
+    fn alert(&mut self, a: Alert) {
+        self.alerts_heard += 1;
+        self.alerts.push_back(a);
+        while self.alerts.len() > ALERTS_KEPT {
+            self.alerts.pop_front();
+        }
     }
 
     fn stats(&mut self, s: Stats, now: Instant) {
@@ -237,6 +255,8 @@ impl Seen {
             components: self.stats.values().cloned().collect(),
             missing: self.missing(now),
             accuracy: self.accuracy.values().cloned().collect(),
+            alerts: self.alerts.iter().rev().cloned().collect(),
+            alerts_heard: self.alerts_heard,
             undecoded: self.undecoded,
         }
     }
@@ -335,6 +355,17 @@ impl Watch {
                 format!("{}/*", Topic::Accuracy.root(site)),
                 Box::new(move |s| match Accuracy::decode(&s.payload().to_bytes()) {
                     Ok(a) => lock(&seen).accuracy(a),
+                    Err(_) => lock(&seen).undecoded += 1,
+                }),
+            )?);
+        }
+        {
+            let seen = seen.clone();
+            // One key per vehicle (`alert/<vehicle>`); its root carries end of stream only.
+            subs.push(declare(
+                format!("{}/*", Topic::Alert.root(site)),
+                Box::new(move |s| match Alert::decode(&s.payload().to_bytes()) {
+                    Ok(a) => lock(&seen).alert(a),
                     Err(_) => lock(&seen).undecoded += 1,
                 }),
             )?);
@@ -460,6 +491,21 @@ pub fn render(s: &Snapshot) -> String {
             );
         }
     }
+    if !s.alerts.is_empty() {
+        let _ = writeln!(
+            out,
+            "\n{} alerts; the latest:\n{:<16} {:<8} {:>10} {:>14} {:>10} {:>12}",
+            s.alerts_heard, "vehicle", "model", "window", "score", "p", "future ends"
+        );
+        for a in &s.alerts {
+            let ends = a.t_last_ns as f64 / 1e9 + 10.0 * a.dt;
+            let _ = writeln!(
+                out,
+                "{:<16} {:<8} {:>10} {:>14} {:>10.4} {:>11.2}s",
+                a.vehicle, a.model, a.window_seq, a.score, a.p_value, ends
+            );
+        }
+    }
     for m in &s.missing {
         let _ = writeln!(
             out,
@@ -555,7 +601,36 @@ mod tests {
         seen.accuracy(figure("recent", 0.5));
         seen.accuracy(figure("recent", 0.0146));
         seen.accuracy(figure("since_start", 0.0201));
+        for seq in 0..12 {
+            seen.alert(Alert {
+                site: "s".into(),
+                vehicle: "uas7".into(),
+                model: "gan".into(),
+                model_version: "gan-demo".into(),
+                window_seq: seq,
+                t_last_ns: 0,
+                dt: 0.1,
+                score: "energy".into(),
+                p_value: 0.0042,
+                alpha: 0.01,
+                energy: 4.0,
+                energy_p: 0.0042,
+                discriminator: 0.0,
+                discriminator_p: 0.5,
+                window_created_ns: 0,
+                alerted_ns: 0,
+            });
+        }
         let s = seen.snapshot("s", t0 + Duration::from_secs(1));
+        // The latest ten alerts, newest first, and the count of all.
+        assert_eq!(s.alerts_heard, 12);
+        let seqs: Vec<u64> = s.alerts.iter().map(|a| a.window_seq).collect();
+        assert_eq!(seqs, (2..12).rev().collect::<Vec<_>>());
+        let shown = render(&s);
+        assert!(
+            shown.contains("12 alerts") && shown.contains("uas7") && shown.contains("0.0042"),
+            "{shown}"
+        );
         assert_eq!(s.vehicles.len(), 2);
         // The latest figure of each span, shown with the model's live ADE.
         assert_eq!(s.accuracy.len(), 2);

@@ -43,6 +43,9 @@ pub struct Generator {
     pub frame: String,
     pub version: String,
     pub metadata: BTreeMap<String, String>,
+    /// Per-step spread gains from `spread.json` (every gain 1 without it), applied to every
+    /// window's samples around their mean.
+    pub spread: super::spread::Spread,
 }
 
 /// Standard-normal noise for one window, `k` rows of `d`, from a generator seeded by (`seed`,
@@ -152,8 +155,15 @@ impl Generator {
                     .map_err(|e| interface(&enc_path, format!("metadata dt {s:?}: {e}")))?,
             ),
         };
+        let spread = super::spread::Spread::load(dir).map_err(
+            |super::spread::SpreadError::File { path, why }| OnnxError::Interface {
+                path,
+                what: why,
+            },
+        )?;
         Ok(Self {
             dir: dir.to_path_buf(),
+            spread,
             state,
             noise_dim,
             dt,
@@ -262,10 +272,12 @@ impl Generator {
                         })
                     })
                     .collect();
-                Samples {
+                let mut s = Samples {
                     mean: mean_of(&samples),
                     samples,
-                }
+                };
+                self.spread.apply(&mut s);
+                s
             })
             .collect())
     }

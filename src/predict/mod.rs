@@ -8,6 +8,8 @@ pub mod gmr;
 pub mod onnx;
 pub mod process;
 pub mod simulator;
+pub mod spread;
+pub mod surprise_table;
 pub mod windower;
 
 use crate::core::msg::{HORIZON, Point};

@@ -20,7 +20,7 @@ use tracing::info;
 use crate::bus::{Payload, Topic};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
 use crate::core::msg::{
-    Accuracy, AnyMessage, MsgError, Position, Prediction, PredictionError, Score, Window,
+    Accuracy, Alert, AnyMessage, MsgError, Position, Prediction, PredictionError, Score, Window,
     validate_id,
 };
 
@@ -58,6 +58,7 @@ fn decode(topic: &Topic, payload: Payload) -> Result<AnyMessage, MsgError> {
         Topic::Score => AnyMessage::Score(payload.decode::<Score>()?),
         Topic::Error { .. } => AnyMessage::PredictionError(payload.decode::<PredictionError>()?),
         Topic::Accuracy => AnyMessage::Accuracy(payload.decode::<Accuracy>()?),
+        Topic::Alert => AnyMessage::Alert(payload.decode::<Alert>()?),
     })
 }
 

@@ -26,7 +26,9 @@ use tracing::{debug, info};
 use crate::bus::Payload;
 use crate::bus::Topic;
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
-use crate::core::msg::{Accuracy, Data, Position, Prediction, PredictionError, Score, Window};
+use crate::core::msg::{
+    Accuracy, Alert, Data, Position, Prediction, PredictionError, Score, Window,
+};
 use crate::formats::journal::{self, Journal};
 use crate::formats::message_tables::Row;
 
@@ -140,7 +142,13 @@ impl ParquetConfig {
                 props.clone(),
                 self.clone(),
             ),
-            accuracy: TableWriter::new(dir.join(Accuracy::TABLE), sink, props, self.clone()),
+            accuracy: TableWriter::new(
+                dir.join(Accuracy::TABLE),
+                sink.clone(),
+                props.clone(),
+                self.clone(),
+            ),
+            alerts: TableWriter::new(dir.join(Alert::TABLE), sink, props, self.clone()),
         })
     }
 }
@@ -412,6 +420,7 @@ pub struct ParquetSink {
     scores: TableWriter<Score>,
     errors: TableWriter<PredictionError>,
     accuracy: TableWriter<Accuracy>,
+    alerts: TableWriter<Alert>,
 }
 
 impl ParquetSink {
@@ -423,6 +432,7 @@ impl ParquetSink {
             self.scores.deadline(),
             self.errors.deadline(),
             self.accuracy.deadline(),
+            self.alerts.deadline(),
         ]
         .into_iter()
         .flatten()
@@ -436,7 +446,8 @@ impl ParquetSink {
         self.predictions.on_time(now)?;
         self.scores.on_time(now)?;
         self.errors.on_time(now)?;
-        self.accuracy.on_time(now)
+        self.accuracy.on_time(now)?;
+        self.alerts.on_time(now)
     }
 
     fn finish(&mut self) -> Result<(), WriteError> {
@@ -445,7 +456,8 @@ impl ParquetSink {
         self.predictions.finish()?;
         self.scores.finish()?;
         self.errors.finish()?;
-        self.accuracy.finish()
+        self.accuracy.finish()?;
+        self.alerts.finish()
     }
 }
 
@@ -596,6 +608,7 @@ impl Component for ParquetSink {
                         Some(Topic::Score) => decode_into(io, &mut self.scores, m.payload)?,
                         Some(Topic::Error { .. }) => decode_into(io, &mut self.errors, m.payload)?,
                         Some(Topic::Accuracy) => decode_into(io, &mut self.accuracy, m.payload)?,
+                        Some(Topic::Alert) => decode_into(io, &mut self.alerts, m.payload)?,
                         None => {}
                     },
                     Recv::Timeout => self.on_time(Instant::now())?,
@@ -614,6 +627,7 @@ impl Component for ParquetSink {
             scores = self.scores.rows,
             errors = self.errors.rows,
             accuracy = self.accuracy.rows,
+            alerts = self.alerts.rows,
             "parquet sink done"
         );
         Ok(())

@@ -9,6 +9,7 @@ pub mod gan;
 pub mod gmr;
 pub mod prediction;
 pub mod score;
+pub mod surprise;
 pub mod window;
 
 use crate::bus::Topic;
@@ -23,11 +24,13 @@ pub enum StageConfig {
     Score(score::ScoreConfig),
     Error(error::ErrorConfig),
     Accuracy(accuracy::AccuracyConfig),
+    Surprise(surprise::SurpriseConfig),
 }
 
 impl StageConfig {
-    pub const TYPES: &'static [&'static str] =
-        &["window", "cv", "gmr", "gan", "score", "error", "accuracy"];
+    pub const TYPES: &'static [&'static str] = &[
+        "window", "cv", "gmr", "gan", "score", "error", "accuracy", "surprise",
+    ];
 
     pub fn parse(type_name: &str, t: toml::Table) -> Result<Self, String> {
         let v = toml::Value::Table(t);
@@ -40,6 +43,7 @@ impl StageConfig {
             "score" => v.try_into().map(Self::Score).map_err(e),
             "error" => v.try_into().map(Self::Error).map_err(e),
             "accuracy" => v.try_into().map(Self::Accuracy).map_err(e),
+            "surprise" => v.try_into().map(Self::Surprise).map_err(e),
             other => Err(format!(
                 "unknown stage type {other:?} (known: {:?})",
                 Self::TYPES
@@ -56,12 +60,16 @@ impl StageConfig {
             Self::Score(c) => c.problems(),
             Self::Error(c) => c.problems(),
             Self::Accuracy(c) => c.problems(),
+            Self::Surprise(c) => c.problems(),
         }
     }
 
     /// Does this stage join several inputs (`inputs = [...]`)?
     pub fn joins(&self) -> bool {
-        matches!(self, Self::Score(_) | Self::Error(_) | Self::Accuracy(_))
+        matches!(
+            self,
+            Self::Score(_) | Self::Error(_) | Self::Accuracy(_) | Self::Surprise(_)
+        )
     }
 
     /// Samples each prediction of this stage carries (predictors that draw them).
@@ -94,6 +102,7 @@ impl StageConfig {
                 )
             }
             Self::Accuracy(_) => matches!(t, Topic::Error { .. }),
+            Self::Surprise(_) => matches!(t, Topic::Window | Topic::Prediction { .. }),
         }
     }
 
@@ -105,6 +114,7 @@ impl StageConfig {
             Self::Score(_) => *t == Topic::Score,
             Self::Error(_) => matches!(t, Topic::Error { .. }),
             Self::Accuracy(_) => *t == Topic::Accuracy,
+            Self::Surprise(_) => *t == Topic::Alert,
         }
     }
 
@@ -117,6 +127,7 @@ impl StageConfig {
             Self::Score(c) => Box::new(c.build(cx)?),
             Self::Error(c) => Box::new(c.build(cx)?),
             Self::Accuracy(c) => Box::new(c.build(cx)?),
+            Self::Surprise(c) => Box::new(c.build(cx)?),
         })
     }
 }
