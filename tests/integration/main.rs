@@ -26,3 +26,4 @@ mod shm_recovery;
 mod sink_crash;
 mod slow_client;
 mod startup_routes;
+mod surprise_alerts;

@@ -472,6 +472,7 @@ fn the_live_demo_runs_end_to_end_and_watch_sees_it() {
             "mavlink",
             "parquet",
             "score",
+            "surprise",
             "window"
         ],
         "{snap}"

@@ -42,7 +42,7 @@ fn log_file(dir: &std::path::Path, id: &str) -> std::fs::File {
 /// Runs each component of the demo as its own `touchdown stage` process, with `sets` added,
 /// into `out`; returns the directory of their logs.
 fn run_stages(tag: &str, out: &std::path::Path, sets: &[&str]) -> std::path::PathBuf {
-    let ports: Vec<u16> = (0..11).map(|_| free_port()).collect();
+    let ports: Vec<u16> = (0..12).map(|_| free_port()).collect();
     let site = format!("{tag}{}", ports[0]);
     // Start consumers first, producers last, each connected to every process started before it;
     // the liveliness handshake makes the order irrelevant, so it is reversed for one of them.
@@ -53,6 +53,7 @@ fn run_stages(tag: &str, out: &std::path::Path, sets: &[&str]) -> std::path::Pat
         "error-gmr",
         "error-gan",
         "score",
+        "surprise",
         "cv",
         "gmr",
         "gan",
