@@ -5,6 +5,7 @@
 //! nor writes anything: `touchdown check` builds every component of a pipeline to find what
 //! `run` would refuse, and `touchdown stage` builds only its own.
 
+mod batch;
 mod context;
 pub mod harness;
 mod io;
@@ -13,6 +14,7 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
+pub use batch::BatchTimer;
 pub use context::{BuildCx, UpstreamDt};
 pub use io::{Counters, Incoming, Io, Probe, Recv};
 

@@ -9,8 +9,8 @@
 
 use std::collections::BTreeMap;
 
-use crate::core::msg::{HORIZON, Point};
-use crate::core::resample::Resampler;
+use crate::core::msg::{HORIZON, Point, Window};
+use crate::core::resample::{Resampler, secs_to_ns};
 
 /// The truth a prediction is judged against, so far.
 // Returned and matched at once, never stored: boxing the points would only add an allocation.
@@ -71,6 +71,15 @@ impl TrackTruth {
     pub fn forget_before(&mut self, t_ns: i64) {
         self.grid = self.grid.split_off(&t_ns);
     }
+}
+
+/// Whether `later`'s points are the real future of `earlier`: in a stream of windows one step
+/// apart, window s+10 of the same track, ten steps later, holds exactly the ten that followed
+/// window s (stages `score` and `surprise` judge with it as soon as that window exists).
+pub fn holds_future_of(later: &Window, earlier: &Window) -> bool {
+    later.seq == earlier.seq + HORIZON as u64
+        && later.track == earlier.track
+        && later.t_last_ns == earlier.t_last_ns + secs_to_ns(earlier.dt) * HORIZON as i64
 }
 
 /// Per-point distance and per-axis difference (prediction minus truth).

@@ -2,7 +2,6 @@
 //! region's coverage before and after on those and on held-out flights, with standard errors
 //! over flights ([`crate::predict::spread`]).
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use crate::core::msg::{HORIZON, Point};
@@ -62,25 +61,16 @@ pub fn load_set(spec: &SetSpec) -> Result<Vec<Labelled>, CalibrateError> {
         let paths: Vec<&Path> = spec.data.iter().map(PathBuf::as_path).collect();
         items = labelled::from_flights(&paths, dt, spec.max_gap, &[])?;
     }
-    // Every stride-th of each flight (neighbours are near-duplicates).
-    let mut seen: HashMap<String, usize> = HashMap::new();
-    let items: Vec<Labelled> = items
-        .into_iter()
-        .filter(|l| spec.flights.is_empty() || spec.flights.contains(&l.flight))
-        .filter(|l| {
-            let n = seen.entry(l.flight.clone()).or_insert(0);
-            *n += 1;
-            (*n - 1).is_multiple_of(spec.stride.max(1))
-        })
-        .collect();
+    items.retain(|l| spec.flights.is_empty() || spec.flights.contains(&l.flight));
     for f in &spec.flights {
-        if !seen.contains_key(f) {
+        if !items.iter().any(|l| &l.flight == f) {
             return Err(CalibrateError::Set(format!(
                 "flight {f:?} has no windows in {:?}",
                 spec.data
             )));
         }
     }
+    let items = labelled::every_nth_of_each_flight(items, spec.stride);
     if items.is_empty() {
         return Err(CalibrateError::Set(format!(
             "no windows in {:?}",

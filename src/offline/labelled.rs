@@ -107,6 +107,20 @@ pub fn from_flights(
     Ok(out)
 }
 
+/// Every `stride`-th trajectory of each flight, counted per flight in the order given (a
+/// flight's neighbouring windows are near-duplicates); `stride` 0 or 1 keeps all.
+pub fn every_nth_of_each_flight(items: Vec<Labelled>, stride: usize) -> Vec<Labelled> {
+    let mut seen: HashMap<String, usize> = HashMap::new();
+    items
+        .into_iter()
+        .filter(|l| {
+            let n = seen.entry(l.flight.clone()).or_insert(0);
+            *n += 1;
+            (*n - 1).is_multiple_of(stride.max(1))
+        })
+        .collect()
+}
+
 /// The 20-point trajectories of one flight at `dt`, exactly as the window stage sees it.
 pub fn trajectories_of(f: &LoggedFlight, dt: f64, max_gap: f64) -> Vec<Trajectory> {
     timed_trajectories_of(f, dt, max_gap)

@@ -8,12 +8,11 @@
 //! dt or frame are dropped and counted. End of input: answers what is batched, then ends.
 
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 use tracing::info;
 
-use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
+use crate::component::{BatchTimer, BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::msg::{Prediction, Window, now_ns};
 use crate::core::sampling::Design;
 use crate::predict::gan::{Generator, window_noise_into};
@@ -138,17 +137,10 @@ impl Component for GanStage {
     fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
         let dt = self.generator.dt.unwrap_or(f64::NAN);
         let frame = self.generator.frame.clone();
-        let wait = Duration::from_secs_f64(self.cfg.max_wait_ms / 1e3);
         let mut batch: Vec<Window> = Vec::with_capacity(self.cfg.max_batch);
-        let mut first_at = Instant::now();
+        let mut timer = BatchTimer::new(self.cfg.max_wait_ms);
         loop {
-            // Without a batch, wait for input as long as it takes; with one, until its deadline.
-            let deadline = if batch.is_empty() {
-                Instant::now() + Duration::from_secs(3600)
-            } else {
-                first_at + wait
-            };
-            match io.recv_until(deadline) {
+            match io.recv_until(timer.deadline(batch.len())) {
                 Recv::Msg(m) => {
                     let Some(w) = io.decode::<Window>(m.payload) else {
                         continue;
@@ -156,9 +148,6 @@ impl Component for GanStage {
                     if let Some((reason, detail)) = refuse(&w, dt, &frame) {
                         io.drop_msg(reason, detail);
                         continue;
-                    }
-                    if batch.is_empty() {
-                        first_at = Instant::now();
                     }
                     batch.push(w);
                     if batch.len() >= self.cfg.max_batch {

@@ -11,15 +11,14 @@
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 use tracing::info;
 
 use crate::bus::Topic;
-use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
+use crate::component::{BatchTimer, BuildCx, BuildError, Component, ComponentError, Io, Recv};
+use crate::core::future::holds_future_of;
 use crate::core::msg::{HORIZON, Point, Prediction, Score, Window, now_ns};
-use crate::core::resample::secs_to_ns;
 use crate::predict::gan::Discriminator;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -116,11 +115,10 @@ pub struct ScoreStage {
 impl ScoreStage {
     fn add_window(&mut self, w: Window, io: &mut Io) {
         let per = self.recent.entry(w.vehicle.clone()).or_default();
-        // The real future of window s is window s+10, if it is on the same track (10 dt later).
         if self.cfg.truth && w.seq >= HORIZON as u64 {
             let old = per
                 .get(&(w.seq - HORIZON as u64))
-                .filter(|old| old.t_last_ns + secs_to_ns(old.dt) * HORIZON as i64 == w.t_last_ns);
+                .filter(|old| holds_future_of(&w, old));
             if let Some(old) = old {
                 self.batch.push(Job {
                     window: old.clone(),
@@ -232,16 +230,9 @@ impl ScoreStage {
 
 impl Component for ScoreStage {
     fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
-        let wait = Duration::from_secs_f64(self.cfg.max_wait_ms.max(0.0) / 1e3);
-        let mut first_at = Instant::now();
+        let mut timer = BatchTimer::new(self.cfg.max_wait_ms);
         loop {
-            let deadline = if self.batch.is_empty() {
-                Instant::now() + Duration::from_secs(3600)
-            } else {
-                first_at + wait
-            };
-            let was_empty = self.batch.is_empty();
-            match io.recv_until(deadline) {
+            match io.recv_until(timer.deadline(self.batch.len())) {
                 Recv::Msg(m) => {
                     match io.input_topic(m.input).cloned() {
                         Some(Topic::Window) => match m.payload.decode::<Window>() {
@@ -258,9 +249,6 @@ impl Component for ScoreStage {
                             Err(e) => io.drop_msg("malformed", e),
                         },
                         _ => {}
-                    }
-                    if was_empty && !self.batch.is_empty() {
-                        first_at = Instant::now();
                     }
                     if self.batch.len() >= self.cfg.max_batch {
                         self.flush(io)?;

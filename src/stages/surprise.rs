@@ -14,15 +14,14 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 use tracing::info;
 
 use crate::bus::Topic;
-use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
+use crate::component::{BatchTimer, BuildCx, BuildError, Component, ComponentError, Io, Recv};
+use crate::core::future::holds_future_of;
 use crate::core::msg::{Alert, HORIZON, Point, Prediction, Window, now_ns};
-use crate::core::resample::secs_to_ns;
 use crate::core::surprise::energy_ratio;
 use crate::predict::gan::Discriminator;
 use crate::predict::surprise_table::{ScoreKind, SurpriseFile, SurpriseFileError};
@@ -99,6 +98,7 @@ impl SurpriseConfig {
             table,
             model,
             windows: HashMap::new(),
+            window_count: 0,
             window_order: VecDeque::new(),
             waiting: HashMap::new(),
             order: VecDeque::new(),
@@ -122,8 +122,11 @@ pub struct SurpriseStage {
     score: ScoreKind,
     table: SurpriseFile,
     model: Discriminator,
-    /// Recent windows by (vehicle, seq): a prediction's own and the one holding its future.
-    windows: HashMap<Key, Window>,
+    /// Recent windows by vehicle and seq: a prediction's own and the one holding its future
+    /// (by vehicle first, so a lookup borrows the prediction's vehicle rather than copying it).
+    windows: HashMap<String, HashMap<u64, Window>>,
+    /// How many `windows` holds, and in which order they came (the oldest is dropped first).
+    window_count: usize,
     window_order: VecDeque<Key>,
     /// Predictions waiting for their future, by (vehicle, window seq).
     waiting: HashMap<Key, Prediction>,
@@ -139,11 +142,11 @@ impl SurpriseStage {
         seq: u64,
         t_last_ns: i64,
     ) -> Option<([Point; HORIZON], [Point; HORIZON])> {
-        let get = |s: u64| self.windows.get(&(vehicle.to_string(), s));
-        let w = get(seq).filter(|w| w.t_last_ns == t_last_ns)?;
-        let later = get(seq + HORIZON as u64).filter(|l| {
-            l.track == w.track && l.t_last_ns == w.t_last_ns + secs_to_ns(w.dt) * HORIZON as i64
-        })?;
+        let of = self.windows.get(vehicle)?;
+        let w = of.get(&seq).filter(|w| w.t_last_ns == t_last_ns)?;
+        let later = of
+            .get(&(seq + HORIZON as u64))
+            .filter(|l| holds_future_of(l, w))?;
         Some((w.points, later.points))
     }
 
@@ -210,15 +213,23 @@ impl SurpriseStage {
     fn add_window(&mut self, io: &mut Io, w: Window) {
         let vehicle = w.vehicle.clone();
         let seq = w.seq;
-        let key = (vehicle.clone(), seq);
-        if self.windows.insert(key.clone(), w).is_none() {
-            self.window_order.push_back(key);
+        let of = self.windows.entry(vehicle.clone()).or_default();
+        if of.insert(seq, w).is_none() {
+            self.window_count += 1;
+            self.window_order.push_back((vehicle.clone(), seq));
         }
-        while self.windows.len() > self.cfg.max_windows {
-            let Some(old) = self.window_order.pop_front() else {
+        while self.window_count > self.cfg.max_windows {
+            let Some((v, s)) = self.window_order.pop_front() else {
                 break;
             };
-            self.windows.remove(&old);
+            if let Some(of) = self.windows.get_mut(&v) {
+                if of.remove(&s).is_some() {
+                    self.window_count -= 1;
+                }
+                if of.is_empty() {
+                    self.windows.remove(&v);
+                }
+            }
         }
         // This window is a waiting prediction's own (it came late), or the future of one.
         let mut ready = vec![seq];
@@ -284,16 +295,9 @@ impl SurpriseStage {
 
 impl Component for SurpriseStage {
     fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
-        let wait = Duration::from_secs_f64(self.cfg.max_wait_ms.max(0.0) / 1e3);
-        let mut first_at = Instant::now();
+        let mut timer = BatchTimer::new(self.cfg.max_wait_ms);
         loop {
-            let deadline = if self.batch.is_empty() {
-                Instant::now() + Duration::from_secs(3600)
-            } else {
-                first_at + wait
-            };
-            let was_empty = self.batch.is_empty();
-            match io.recv_until(deadline) {
+            match io.recv_until(timer.deadline(self.batch.len())) {
                 Recv::Msg(m) => {
                     match io.input_topic(m.input).cloned() {
                         Some(Topic::Window) => {
@@ -307,9 +311,6 @@ impl Component for SurpriseStage {
                             }
                         }
                         _ => {}
-                    }
-                    if was_empty && !self.batch.is_empty() {
-                        first_at = Instant::now();
                     }
                     if self.batch.len() >= self.cfg.max_batch {
                         self.flush(io)?;
