@@ -210,9 +210,11 @@ pub struct EvalArgs {
     /// Steps the constant-velocity velocity is averaged over.
     #[arg(long, default_value_t = 1)]
     pub cv_history: usize,
-    /// GMR model file, for --model gmr.
+    /// GMR model file, for --model gmr. Repeatable: the first is column `gmr` (the base of the
+    /// paired differences), each further one a column `gmr <its version>`, so two fits can be
+    /// compared on the same trajectories.
     #[arg(long)]
-    pub gmr_model: Option<PathBuf>,
+    pub gmr_model: Vec<PathBuf>,
     /// GAN model directory, for --model gan.
     #[arg(long)]
     pub gan_model: Option<PathBuf>,
@@ -259,6 +261,14 @@ pub enum ConventionArg {
     Both,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RegKindArg {
+    PerDimension,
+    Isotropic,
+    /// Try both grids and keep the best on validation.
+    Both,
+}
+
 #[derive(Debug, Subcommand)]
 pub enum FitCommand {
     /// A GAN's per-step spread gains (spread.json), fitted so that each step's 90% region
@@ -288,7 +298,9 @@ pub enum FitCommand {
         /// Raw flights to leave out (e.g. the demo's), comma-separated.
         #[arg(long, value_delimiter = ',')]
         exclude_flights: Vec<String>,
-        /// Number of components, or `auto` to choose on validation flights.
+        /// Number of components; comma-separated numbers are all tried and the best on
+        /// validation kept; `auto` tries 1, 2, 4, 8, 12, 16, 24 and 32 (at most one per 50
+        /// training trajectories).
         #[arg(long, default_value = "auto")]
         components: String,
         #[arg(long, value_enum, default_value = "both")]
@@ -297,11 +309,20 @@ pub enum FitCommand {
         restarts: usize,
         #[arg(long, default_value_t = 300)]
         max_iter: usize,
-        /// Covariance regularisation added to the diagonal in standardised units (a share of
-        /// each dimension's variance); comma-separated values are all tried and the best on
-        /// validation kept, and the grid is extended a decade past an edge the best lands on.
+        /// Which covariance regularisations to try: `per-dimension` (`--reg`), `isotropic`
+        /// (`--reg-isotropic`) or both grids.
+        #[arg(long, value_enum, default_value = "both")]
+        reg_kind: RegKindArg,
+        /// Per-dimension regularisation: this share of each dimension's own variance is added
+        /// to it. Comma-separated values are all tried and the best on validation kept; the
+        /// grid is extended a decade past an edge the best lands on.
         #[arg(long, value_delimiter = ',', default_value = "1e-4,1e-3,1e-2,1e-1,1")]
         reg: Vec<f64>,
+        /// Isotropic regularisation: this share of the mean variance over dimensions is added
+        /// to every dimension alike (one amount in m², as scikit-learn's reg_covar). Tried and
+        /// extended as `--reg`.
+        #[arg(long, value_delimiter = ',', default_value = "1e-5,1e-4,1e-3,1e-2")]
+        reg_isotropic: Vec<f64>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Share of flights held out for validation.

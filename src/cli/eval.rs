@@ -34,12 +34,20 @@ pub fn execute(args: EvalArgs) -> Result<()> {
                 history: cv_history,
             })),
             EvalModel::Gmr => {
-                let path = gmr_model
-                    .as_deref()
-                    .context("--model gmr needs --gmr-model FILE")?;
-                predictors.push(Box::new(touchdown::predict::gmr::model::GmrModel::load(
-                    path,
-                )?));
+                if gmr_model.is_empty() {
+                    bail!("--model gmr needs --gmr-model FILE");
+                }
+                for (i, path) in gmr_model.iter().enumerate() {
+                    let m = touchdown::predict::gmr::model::GmrModel::load(path)?;
+                    if i == 0 {
+                        predictors.push(Box::new(m));
+                    } else {
+                        predictors.push(Box::new(Renamed {
+                            name: format!("gmr {}", m.file.version),
+                            inner: m,
+                        }));
+                    }
+                }
             }
             EvalModel::Gan | EvalModel::Process | EvalModel::Floor => {}
         }
@@ -235,4 +243,22 @@ fn render(
         }
     }
     Ok(())
+}
+
+/// A further model of a kind already evaluated, in a column of its own.
+struct Renamed<P> {
+    name: String,
+    inner: P,
+}
+
+impl<P: touchdown::predict::Predictor> touchdown::predict::Predictor for Renamed<P> {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+    fn predict(
+        &self,
+        obs: &[touchdown::core::msg::Point; touchdown::core::msg::HORIZON],
+    ) -> [touchdown::core::msg::Point; touchdown::core::msg::HORIZON] {
+        self.inner.predict(obs)
+    }
 }

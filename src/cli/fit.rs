@@ -6,12 +6,12 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::args::{ConventionArg, FitCommand};
+use super::args::{ConventionArg, FitCommand, RegKindArg};
 use touchdown::formats::FormatError;
 use touchdown::formats::window_file::{DataKind, data_kind};
 use touchdown::offline::fit_gmr::{Components, TrainConfig, train};
 use touchdown::offline::labelled::{self, Labelled};
-use touchdown::predict::gmr::fit::FitConfig;
+use touchdown::predict::gmr::fit::{FitConfig, RegKind};
 use touchdown::predict::gmr::model::Convention;
 
 pub fn execute(cmd: FitCommand) -> Result<()> {
@@ -26,7 +26,9 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
         convention,
         restarts,
         max_iter,
+        reg_kind,
         reg,
+        reg_isotropic,
         seed,
         val_fraction,
         frame,
@@ -36,9 +38,19 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
     else {
         bail!("touchdown fit: not a GMR fit");
     };
-    if reg.is_empty() || reg.iter().any(|r| !(r.is_finite() && *r >= 0.0)) {
-        bail!("--reg values must be finite and >= 0");
+    for (flag, grid) in [("--reg", &reg), ("--reg-isotropic", &reg_isotropic)] {
+        if grid.is_empty() || grid.iter().any(|r| !(r.is_finite() && *r >= 0.0)) {
+            bail!("{flag} values must be finite and >= 0");
+        }
     }
+    let regs = match reg_kind {
+        RegKindArg::PerDimension => vec![(RegKind::PerDimension, reg)],
+        RegKindArg::Isotropic => vec![(RegKind::Isotropic, reg_isotropic)],
+        RegKindArg::Both => vec![
+            (RegKind::PerDimension, reg),
+            (RegKind::Isotropic, reg_isotropic),
+        ],
+    };
     if !(0.0..1.0).contains(&val_fraction) || val_fraction == 0.0 {
         bail!("--val-fraction must be in (0, 1)");
     }
@@ -59,15 +71,7 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
         };
         let paths: Vec<&Path> = data.iter().map(PathBuf::as_path).collect();
         let all = labelled::from_flights(&paths, dt, max_gap, &exclude_flights)?;
-        // Every stride-th of each flight; from_flights yields each flight's trajectories together.
-        let mut seen: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
-        all.into_iter()
-            .filter(|l| {
-                let n = seen.entry(l.flight.clone()).or_insert(0);
-                *n += 1;
-                (*n - 1).is_multiple_of(stride.max(1))
-            })
-            .collect()
+        labelled::every_nth_of_each_flight(all, stride)
     };
     if items.is_empty() {
         bail!("no trajectories in {data:?}");
@@ -97,11 +101,15 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
                 .collect(),
         )
     } else {
-        Components::Fixed(
-            components
-                .parse()
-                .context("--components must be a number or auto")?,
-        )
+        let ks: Vec<usize> = components
+            .split(',')
+            .map(|k| k.trim().parse::<usize>())
+            .collect::<Result<_, _>>()
+            .context("--components must be auto, a number or comma-separated numbers")?;
+        match ks.as_slice() {
+            [k] => Components::Fixed(*k),
+            _ => Components::Auto(ks),
+        }
     };
     let conventions = match convention {
         ConventionArg::Absolute => vec![Convention::Absolute],
@@ -136,10 +144,12 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
             restarts,
             max_iter,
             tol: 1e-6,
-            reg: reg.first().copied().unwrap_or(1e-4),
+            // Each candidate sets its own.
+            reg: 0.0,
+            reg_kind: RegKind::PerDimension,
             seed,
         },
-        regs: reg.clone(),
+        regs,
         dt,
         frame,
         data: data.iter().map(|p| p.display().to_string()).collect(),
@@ -160,12 +170,18 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
     })?;
     bar.finish_and_clear();
     eprintln!(
-        "| convention | components | reg | val ADE | val log-lik | fit s |\n|---|---|---|---|---|---|"
+        "| convention | components | reg | reg kind | val ADE | val log-lik | fit s |\n|---|---|---|---|---|---|---|"
     );
     for c in &tried {
         eprintln!(
-            "| {:?} | {} | {:e} | {:.4} | {:.2} | {:.1} |",
-            c.convention, c.components, c.reg, c.val_ade, c.val_log_likelihood, c.seconds
+            "| {:?} | {} | {:e} | {:?} | {:.4} | {:.2} | {:.1} |",
+            c.convention,
+            c.components,
+            c.reg,
+            c.reg_kind,
+            c.val_ade,
+            c.val_log_likelihood,
+            c.seconds
         );
     }
     let path = out.join("gmr.json");

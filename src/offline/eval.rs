@@ -218,16 +218,19 @@ fn columns(name: &str, trajs: &[Trajectory], preds: &[[Point; HORIZON]]) -> Mode
 
 /// Every column's per-point error minus `base`'s on the same trajectories, as mean ± standard
 /// error of the mean: a difference within about two standard errors of zero is not resolved by
-/// this many trajectories. None without a `base` column.
+/// this many trajectories. None without a `base` column or without another to compare.
 pub fn paired_markdown(evals: &[ModelEval], base: &str) -> Option<String> {
     let b = evals.iter().find(|e| e.model == base)?;
-    let mut out = format!(
-        "Per-point error minus {base}'s on the same trajectories, mean ± standard error (negative: better than {base}):\n\n| point |"
-    );
     let others: Vec<&ModelEval> = evals
         .iter()
         .filter(|e| e.model != base && e.errors.len() == b.errors.len())
         .collect();
+    if others.is_empty() {
+        return None;
+    }
+    let mut out = format!(
+        "Per-point error minus {base}'s on the same trajectories, mean ± standard error (negative: better than {base}):\n\n| point |"
+    );
     for e in &others {
         out += &format!(" {} |", e.model);
     }

@@ -11,7 +11,7 @@ use crate::offline::labelled::Labelled;
 use crate::predict::Predictor;
 use crate::predict::cv::Cv;
 use crate::predict::gmr::GmrError;
-use crate::predict::gmr::fit::{FitConfig, fit, log_likelihood};
+use crate::predict::gmr::fit::{FitConfig, RegKind, fit, log_likelihood};
 use crate::predict::gmr::model::{Convention, FORMAT, GmrFile, GmrModel, ModelError, Training};
 
 #[derive(Debug, Clone, PartialEq)]
@@ -27,8 +27,9 @@ pub struct TrainConfig {
     pub components: Components,
     pub conventions: Vec<Convention>,
     pub fit: FitConfig,
-    /// Covariance regularisations to try (the best on validation is kept).
-    pub regs: Vec<f64>,
+    /// Covariance regularisations to try, each kind with its grid (the best on validation is
+    /// kept).
+    pub regs: Vec<(RegKind, Vec<f64>)>,
     pub dt: Option<f64>,
     pub frame: String,
     pub data: Vec<String>,
@@ -42,6 +43,7 @@ pub struct Candidate {
     pub convention: Convention,
     pub components: usize,
     pub reg: f64,
+    pub reg_kind: RegKind,
     pub val_ade: f64,
     pub val_log_likelihood: f64,
     pub seconds: f64,
@@ -57,10 +59,10 @@ const MAX_EXTENSIONS: usize = 4;
 
 /// Fits every candidate and returns the best model (by mean validation error) and all tried.
 ///
-/// The regularisation is in standardised units, so relative to each dimension's variance. When
-/// a convention's best candidate sits at its component count's smallest or largest
-/// regularisation tried, the grid is extended a decade past that edge (up to
-/// [`MAX_EXTENSIONS`] times) until the chosen value has a worse neighbour on both sides.
+/// Each regularisation is relative to the data's variance ([`RegKind`]). When a convention's
+/// best candidate of a kind sits at its component count's smallest or largest regularisation
+/// tried, that kind's grid is extended a decade past that edge (up to [`MAX_EXTENSIONS`] times)
+/// until the chosen value has a worse neighbour on both sides.
 pub fn train(
     train: &[Labelled],
     val: &[Labelled],
@@ -80,11 +82,12 @@ pub fn train(
         let val_data = joint(val, conv);
         let mut one = |k: usize,
                        reg: f64,
+                       kind: RegKind,
                        tried: &mut Vec<Candidate>,
                        best: &mut Option<(f64, GmrFile)>|
          -> Result<(), ModelError> {
             let (ade, file, cand) = fit_one(
-                train, &data, &val_data, &val_trajs, &cv, cfg, conv, k, reg, progress,
+                train, &data, &val_data, &val_trajs, &cv, cfg, conv, k, reg, kind, progress,
             )?;
             tried.push(cand);
             if best.as_ref().is_none_or(|(a, _)| ade < *a) {
@@ -92,35 +95,59 @@ pub fn train(
             }
             Ok(())
         };
-        for &k in &ks {
-            for &reg in &cfg.regs {
-                one(k, reg, &mut tried, &mut best)?;
+        for (kind, grid) in &cfg.regs {
+            let kind = *kind;
+            for &k in &ks {
+                for &reg in grid {
+                    one(k, reg, kind, &mut tried, &mut best)?;
+                }
             }
-        }
-        for _ in 0..MAX_EXTENSIONS {
-            let Some((k, reg)) = tried
+            let mine = |c: &&Candidate| c.convention == conv && c.reg_kind == kind;
+            for _ in 0..MAX_EXTENSIONS {
+                let Some((k, reg)) = tried
+                    .iter()
+                    .filter(mine)
+                    .min_by(|a, b| a.val_ade.total_cmp(&b.val_ade))
+                    .map(|c| (c.components, c.reg))
+                else {
+                    break;
+                };
+                let regs: Vec<f64> = tried
+                    .iter()
+                    .filter(mine)
+                    .filter(|c| c.components == k)
+                    .map(|c| c.reg)
+                    .collect();
+                let lo = regs.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = regs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let next = if reg <= lo && reg > 0.0 {
+                    decade(reg, -1)
+                } else if reg >= hi {
+                    decade(reg, 1)
+                } else {
+                    break;
+                };
+                one(k, next, kind, &mut tried, &mut best)?;
+            }
+            // Decades are coarse (on the linear set 3e-4 beats both 1e-4 and 1e-3 by 0.1 m):
+            // once bracketed, the best is refined by a half-decade step to each side.
+            if let Some((k, reg)) = tried
                 .iter()
-                .filter(|c| c.convention == conv)
+                .filter(mine)
                 .min_by(|a, b| a.val_ade.total_cmp(&b.val_ade))
                 .map(|c| (c.components, c.reg))
-            else {
-                break;
-            };
-            let regs: Vec<f64> = tried
-                .iter()
-                .filter(|c| c.convention == conv && c.components == k)
-                .map(|c| c.reg)
-                .collect();
-            let lo = regs.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = regs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let next = if reg <= lo && reg > 0.0 {
-                reg / 10.0
-            } else if reg >= hi {
-                reg * 10.0
-            } else {
-                break;
-            };
-            one(k, next, &mut tried, &mut best)?;
+                && reg > 0.0
+            {
+                for r in [half_decade(reg, -1), half_decade(reg, 1)] {
+                    let seen = tried
+                        .iter()
+                        .filter(mine)
+                        .any(|c| c.components == k && c.reg == r);
+                    if !seen {
+                        one(k, r, kind, &mut tried, &mut best)?;
+                    }
+                }
+            }
         }
     }
     let (_, file) = best.ok_or_else(|| ModelError::Gmr {
@@ -129,6 +156,33 @@ pub fn train(
     })?;
     debug_assert_eq!(file.val_ade.len(), HORIZON);
     Ok((file, tried))
+}
+
+/// `reg` moved `by` decades, keeping its digits (3e-4 → 3e-5, not 2.9999999999999997e-5), so
+/// the tried values and the model's version read as typed.
+fn decade(reg: f64, by: i32) -> f64 {
+    let moved = reg * 10f64.powi(by);
+    format!("{moved:.12e}").parse().unwrap_or(moved)
+}
+
+/// Half a decade (a factor of about 3) up or down: 1e-4 → 3e-4 or 3e-5, 3e-4 → 1e-3 or 1e-4.
+fn half_decade(reg: f64, by: i32) -> f64 {
+    let e = reg.log10().floor();
+    let mantissa = reg / 10f64.powf(e);
+    // On the grid 1, 3, 10, … stay on it; elsewhere step by 3.
+    let moved = match (
+        by > 0,
+        (mantissa - 1.0).abs() < 1e-9,
+        (mantissa - 3.0).abs() < 1e-9,
+    ) {
+        (true, true, _) => 3.0 * 10f64.powf(e),
+        (true, _, true) => 10f64.powf(e + 1.0),
+        (false, true, _) => 3.0 * 10f64.powf(e - 1.0),
+        (false, _, true) => 10f64.powf(e),
+        (true, _, _) => reg * 3.0,
+        (false, _, _) => reg / 3.0,
+    };
+    format!("{moved:.12e}").parse().unwrap_or(moved)
 }
 
 /// Fits one candidate and scores it on the validation trajectories.
@@ -143,6 +197,7 @@ fn fit_one(
     conv: Convention,
     k: usize,
     reg: f64,
+    reg_kind: RegKind,
     progress: &mut dyn FnMut(&str, usize, usize, f64),
 ) -> Result<(f64, GmrFile, Candidate), ModelError> {
     let err = |e: GmrError| ModelError::Gmr {
@@ -150,12 +205,13 @@ fn fit_one(
         source: e,
     };
     let t = Instant::now();
-    let label = format!("{conv:?} k={k} reg={reg:e}").to_lowercase();
+    let label = format!("{conv:?} k={k} reg={reg:e} {reg_kind:?}").to_lowercase();
     let fitted = fit(
         data,
         &FitConfig {
             components: k,
             reg,
+            reg_kind,
             ..cfg.fit.clone()
         },
         &mut |r, it, ll| progress(&label, r, it, ll),
@@ -167,7 +223,11 @@ fn fit_one(
     let file = GmrFile {
         format: FORMAT.to_string(),
         name: cfg.name.clone(),
-        version: format!("{}-{conv:?}-k{k}-reg{reg:e}", cfg.name).to_lowercase(),
+        version: match reg_kind {
+            RegKind::PerDimension => format!("{}-{conv:?}-k{k}-reg{reg:e}", cfg.name),
+            RegKind::Isotropic => format!("{}-{conv:?}-k{k}-isoreg{reg:e}", cfg.name),
+        }
+        .to_lowercase(),
         dt: cfg.dt,
         frame: cfg.frame.clone(),
         convention: conv,
@@ -183,6 +243,7 @@ fn fit_one(
                 .collect::<std::collections::BTreeSet<_>>()
                 .len(),
             reg,
+            reg_kind,
             restarts: cfg.fit.restarts,
             seed: cfg.fit.seed,
             fit_seconds: seconds,
@@ -204,6 +265,7 @@ fn fit_one(
         convention: conv,
         components: k,
         reg,
+        reg_kind,
         val_ade: e.ade.mean,
         val_log_likelihood: val_ll,
         seconds,
@@ -235,7 +297,7 @@ mod tests {
             .collect()
     }
 
-    fn config(regs: Vec<f64>) -> TrainConfig {
+    fn config(regs: Vec<(RegKind, Vec<f64>)>) -> TrainConfig {
         TrainConfig {
             name: "test".into(),
             components: Components::Fixed(1),
@@ -254,35 +316,67 @@ mod tests {
         }
     }
 
-    /// Whatever the grid, the chosen regularisation ends with a tried neighbour on each side
-    /// (or the extension budget spent), so it is never the grid's edge by construction.
+    #[test]
+    fn a_decade_keeps_the_digits() {
+        assert_eq!(decade(3e-4, -1), 3e-5);
+        assert_eq!(decade(3e-4, 1), 3e-3);
+        assert_eq!(format!("{:e}", decade(1e-4, -1)), "1e-5");
+        assert_eq!(half_decade(1e-4, 1), 3e-4);
+        assert_eq!(half_decade(1e-4, -1), 3e-5);
+        assert_eq!(half_decade(3e-4, 1), 1e-3);
+        assert_eq!(half_decade(3e-4, -1), 1e-4);
+        assert_eq!(half_decade(1.0, 1), 3.0);
+    }
+
+    /// Whatever the grid, each kind's best regularisation ends with a tried neighbour on each
+    /// side (or the extension budget spent), so it is never the grid's edge by construction.
     #[test]
     fn the_grid_is_extended_past_the_edge_the_best_lands_on() {
         let (train_set, val_set) = (set(300, 1), set(100, 2));
+        let kinds = [RegKind::PerDimension, RegKind::Isotropic];
         for grid in [vec![10.0], vec![1e-6], vec![1e-3, 1e-2]] {
             let (file, tried) = train(
                 &train_set,
                 &val_set,
-                &config(grid.clone()),
+                &config(kinds.iter().map(|k| (*k, grid.clone())).collect()),
                 &mut |_, _, _, _| {},
             )
             .expect("fits");
-            let chosen = file.training.reg;
-            let regs: Vec<f64> = tried.iter().map(|c| c.reg).collect();
-            let below = regs.iter().any(|r| *r < chosen);
-            let above = regs.iter().any(|r| *r > chosen);
-            let extended = regs.len() - grid.len();
-            assert!(
-                (below && above) || extended == MAX_EXTENSIONS,
-                "grid {grid:?}: chose {chosen:e} of {regs:?}"
-            );
-            // The extension only went where the best was.
-            assert!(extended <= MAX_EXTENSIONS, "{regs:?}");
+            for kind in kinds {
+                let of: Vec<&Candidate> = tried.iter().filter(|c| c.reg_kind == kind).collect();
+                let chosen = of
+                    .iter()
+                    .min_by(|a, b| a.val_ade.total_cmp(&b.val_ade))
+                    .expect("tried")
+                    .reg;
+                let below = of.iter().any(|c| c.reg < chosen);
+                let above = of.iter().any(|c| c.reg > chosen);
+                // Past the grid: decades until bracketed, then half a decade to each side.
+                let extended = of.len() - grid.len();
+                assert!(
+                    (below && above) || extended >= MAX_EXTENSIONS,
+                    "{kind:?} grid {grid:?}: chose {chosen:e} of {of:?}"
+                );
+                assert!(extended <= MAX_EXTENSIONS + 2, "{of:?}");
+                let best_k = of
+                    .iter()
+                    .min_by(|a, b| a.val_ade.total_cmp(&b.val_ade))
+                    .expect("tried")
+                    .components;
+                let near = |r: f64| of.iter().any(|c| c.components == best_k && c.reg == r);
+                assert!(
+                    near(half_decade(chosen, 1)) || near(half_decade(chosen, -1)),
+                    "{kind:?}: {chosen:e} not refined in {of:?}"
+                );
+            }
             let best = tried
                 .iter()
                 .min_by(|a, b| a.val_ade.total_cmp(&b.val_ade))
                 .expect("tried");
-            assert_eq!(best.reg, chosen);
+            assert_eq!(
+                (best.reg, best.reg_kind),
+                (file.training.reg, file.training.reg_kind)
+            );
         }
     }
 }

@@ -1,8 +1,10 @@
 //! Fitting a Gaussian mixture by expectation–maximisation.
 //!
-//! Full covariances; data standardised per dimension during the fit (the result is returned in
-//! the data's own units); k-means++ initialisation refined by a few Lloyd iterations; `reg` added
-//! to every covariance's diagonal (in standardised units) so no component collapses; several
+//! Full covariances; k-means++ initialisation refined by a few Lloyd iterations; a
+//! regularisation added to every covariance's diagonal so no component collapses. [`RegKind`]
+//! chooses the units the fit works in: each dimension standardised (so the floor is a share of
+//! each dimension's variance), or the data's own (one floor for all, a share of the mean
+//! variance); the result is always in the data's units. Several
 //! restarts, keeping the best log-likelihood; convergence when the mean log-likelihood per
 //! sample improves by less than `tol`. Deterministic: restart r uses seed `seed + r`.
 
@@ -10,7 +12,24 @@ use nalgebra::{DMatrix, DVector};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use serde::{Deserialize, Serialize};
+
 use super::{Gmm, GmrError};
+
+/// What a fit's `reg` is a share of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RegKind {
+    /// `reg` × each dimension's own variance is added to that dimension: tight dimensions
+    /// (a window's first heights, say) get a tiny floor and wide ones a large one.
+    #[default]
+    PerDimension,
+    /// `reg` × the mean variance over dimensions is added to every dimension alike, the same
+    /// amount in the data's units (m²), and the fit (k-means++ distances too) works in those
+    /// units, as scikit-learn's `GaussianMixture` with `reg_covar` does. On the simulated sets,
+    /// whose variances span four decades, this is what a well-tuned mixture needs (issue 15).
+    Isotropic,
+}
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct FitConfig {
@@ -19,6 +38,7 @@ pub struct FitConfig {
     pub max_iter: usize,
     pub tol: f64,
     pub reg: f64,
+    pub reg_kind: RegKind,
     pub seed: u64,
 }
 
@@ -30,6 +50,7 @@ impl Default for FitConfig {
             max_iter: 300,
             tol: 1e-6,
             reg: 1e-4,
+            reg_kind: RegKind::PerDimension,
             seed: 0,
         }
     }
@@ -57,10 +78,22 @@ pub fn fit(data: &DMatrix<f64>, cfg: &FitConfig, progress: Progress) -> Result<F
         )));
     }
     let mean = DVector::from_fn(d, |i, _| data.row(i).mean());
-    let scale = DVector::from_fn(d, |i, _| {
-        let s = data.row(i).variance().sqrt();
-        if s > 0.0 && s.is_finite() { s } else { 1.0 }
-    });
+    let var = DVector::from_fn(d, |i, _| data.row(i).variance());
+    let (scale, reg) = match cfg.reg_kind {
+        // A constant dimension (the last observed point, relative to itself) keeps its units.
+        RegKind::PerDimension => (
+            var.map(|v| {
+                let s = v.sqrt();
+                if s > 0.0 && s.is_finite() { s } else { 1.0 }
+            }),
+            cfg.reg,
+        ),
+        // In the data's own units, k-means++ distances too, as scikit-learn fits.
+        RegKind::Isotropic => (
+            DVector::from_element(d, 1.0),
+            cfg.reg * var.iter().filter(|v| v.is_finite()).sum::<f64>() / d as f64,
+        ),
+    };
     let mut z = data.clone();
     for mut col in z.column_iter_mut() {
         col -= &mean;
@@ -69,14 +102,14 @@ pub fn fit(data: &DMatrix<f64>, cfg: &FitConfig, progress: Progress) -> Result<F
     let mut best: Option<(Gmm, f64, usize, bool)> = None;
     for r in 0..cfg.restarts.max(1) {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(r as u64));
-        let mut gmm = init(&z, k, cfg.reg, &mut rng);
+        let mut gmm = init(&z, k, reg, &mut rng);
         let mut ll = f64::NEG_INFINITY;
         let mut converged = false;
         let mut iters = 0;
         for it in 0..cfg.max_iter {
             iters = it + 1;
             let (resp, new_ll) = e_step(&z, &gmm)?;
-            gmm = m_step(&z, &resp, cfg.reg);
+            gmm = m_step(&z, &resp, reg);
             progress(r, it, new_ll);
             if (new_ll - ll).abs() < cfg.tol {
                 ll = new_ll;
@@ -207,7 +240,7 @@ fn e_step(z: &DMatrix<f64>, gmm: &Gmm) -> Result<(DMatrix<f64>, f64), GmrError> 
     Ok((logp, total / n as f64))
 }
 
-/// Weighted means and covariances from responsibilities.
+/// Weighted means and covariances from responsibilities, `reg` added to each diagonal.
 fn m_step(z: &DMatrix<f64>, resp: &DMatrix<f64>, reg: f64) -> Gmm {
     let (d, n) = z.shape();
     let k = resp.ncols();
@@ -287,5 +320,44 @@ mod tests {
             "{direct} vs {}",
             a.log_likelihood
         );
+    }
+
+    /// With one component the fit is the sample covariance plus the floor, so each kind's
+    /// floor can be read off the diagonal, in the data's units.
+    #[test]
+    fn each_regularisation_kind_adds_its_floor_in_the_data_units() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        // The last dimension is constant, as the last observed point is in relative windows.
+        let spread = [0.1, 1.0, 30.0, 0.0];
+        let data = DMatrix::from_fn(4, 500, |i, _| {
+            let s: f64 = StandardNormal.sample(&mut rng);
+            spread[i] * s
+        });
+        let var: Vec<f64> = (0..4).map(|i| data.row(i).variance()).collect();
+        let mean_var = var.iter().sum::<f64>() / 4.0;
+        let r = 0.01;
+        for kind in [RegKind::PerDimension, RegKind::Isotropic] {
+            let cfg = FitConfig {
+                components: 1,
+                restarts: 1,
+                reg: r,
+                reg_kind: kind,
+                ..FitConfig::default()
+            };
+            let f = fit(&data, &cfg, &mut |_, _, _| {}).unwrap();
+            for (i, v) in var.iter().enumerate() {
+                let want = match kind {
+                    // A constant dimension keeps its units: the share is of 1.
+                    RegKind::PerDimension if *v == 0.0 => r,
+                    RegKind::PerDimension => v * (1.0 + r),
+                    RegKind::Isotropic => v + r * mean_var,
+                };
+                let got = f.gmm.covariances[0][(i, i)];
+                assert!(
+                    (got - want).abs() < 1e-9 * want,
+                    "{kind:?} dim {i}: {got} vs {want}"
+                );
+            }
+        }
     }
 }

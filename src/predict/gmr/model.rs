@@ -14,6 +14,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use super::fit::RegKind;
 use super::{Conditional, Conditioner, Gmm, GmrError};
 use crate::core::msg::{HORIZON, Point};
 use crate::core::trajectory::{Trajectory, split};
@@ -78,6 +79,9 @@ pub struct Training {
     pub val_flights: Vec<String>,
     pub train_flights: usize,
     pub reg: f64,
+    /// What `reg` is a share of; files from before issue 15 are `per_dimension`.
+    #[serde(default)]
+    pub reg_kind: RegKind,
     pub restarts: usize,
     pub seed: u64,
     pub fit_seconds: f64,
