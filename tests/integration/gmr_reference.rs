@@ -1,5 +1,7 @@
-//! touchdown's GMR against the outside reference, the Python `gmr` package (2.0.3): the same
-//! mixtures conditioned on the same inputs give the same weights, means and covariances.
+//! touchdown's GMR against the outside references: the Python `gmr` package (2.0.3), whose
+//! conditionals of the same mixtures on the same inputs are the same weights, means and
+//! covariances, and scikit-learn's `GaussianMixture`, whose `reg_covar` is what the isotropic
+//! regularisation of `touchdown fit gmr` claims to be.
 
 use crate::common;
 
@@ -7,6 +9,7 @@ use nalgebra::{DMatrix, DVector};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+use touchdown::predict::gmr::fit::{FitConfig, RegKind, fit};
 use touchdown::predict::gmr::{Conditioner, Gmm};
 
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
@@ -192,4 +195,84 @@ fn the_golden_value_of_gmrs_own_tests() {
         .mean[0];
     assert!((y - 1.37754067).abs() < 5e-9, "{y}");
     compare("golden", &gmm, 1, &[DVector::from_vec(vec![0.0])]);
+}
+
+#[test]
+fn an_isotropic_fit_is_scikit_learns_reg_covar_fixed_point() {
+    // Two clusters whose dimensions differ in scale by 100 (sd 0.1, 1, 10), as a window's
+    // heights and distances do: the isotropic floor (1% of the mean variance, about 30 here)
+    // swamps the tight dimension, a per-dimension one would not, so a wrong kind or base fails.
+    let mut rng = ChaCha8Rng::seed_from_u64(15);
+    let (d, n) = (3, 600);
+    let sd = [0.1, 1.0, 10.0];
+    let centre = [[0.0, 0.0, 0.0], [20.0, -50.0, 100.0]];
+    let data = DMatrix::from_fn(d, n, |i, j| centre[j % 2][i] + sd[i] * normal(&mut rng));
+    let reg = 0.01;
+    let cfg = FitConfig {
+        components: 2,
+        restarts: 1,
+        max_iter: 1000,
+        tol: 1e-12,
+        reg,
+        reg_kind: RegKind::Isotropic,
+        seed: 3,
+    };
+    let ours = fit(&data, &cfg, &mut |_, _, _| {}).unwrap();
+    assert!(ours.converged);
+    let rows = |m: &DMatrix<f64>| -> Vec<Vec<f64>> {
+        m.row_iter().map(|r| r.iter().copied().collect()).collect()
+    };
+    let spec = serde_json::json!({
+        "data": rows(&data.transpose()),
+        "reg": reg,
+        "means_init": ours.gmm.means.iter().map(|m| m.iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>(),
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("spec.json");
+    std::fs::write(&path, spec.to_string()).unwrap();
+    let out = std::process::Command::new(common::python())
+        .arg(common::root().join("tests/peers/gmr_sklearn_fit.py"))
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "gmr_sklearn_fit.py: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let want: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(want["converged"], true);
+    let reg_covar = want["reg_covar"].as_f64().unwrap();
+    assert!(
+        reg_covar > 10.0 * sd[0] * sd[0],
+        "the floor is not the tight dimension's"
+    );
+    let priors = rel_err(&ours.gmm.priors, &flat(&want["priors"]));
+    let means: Vec<f64> = ours
+        .gmm
+        .means
+        .iter()
+        .flat_map(|m| m.iter().copied())
+        .collect();
+    let means = rel_err(&means, &flat(&want["means"]));
+    let covs: Vec<f64> = ours
+        .gmm
+        .covariances
+        .iter()
+        .flat_map(|c| rows(c).into_iter().flatten())
+        .collect();
+    let covs = rel_err(&covs, &flat(&want["covariances"]));
+    eprintln!(
+        "reg_covar {reg_covar:.3}: relative differences priors {priors:.1e}, means {means:.1e}, covariances {covs:.1e}"
+    );
+    for (what, e) in [("priors", priors), ("means", means), ("covariances", covs)] {
+        assert!(
+            e < 1e-6,
+            "{what} differ from scikit-learn by {e:.2e} (relative)"
+        );
+    }
+    // The tight dimension's variance is its own (0.01) plus the floor, in both.
+    for c in &ours.gmm.covariances {
+        assert!((c[(0, 0)] - (sd[0] * sd[0] + reg_covar)).abs() < 0.1 * reg_covar);
+    }
 }
