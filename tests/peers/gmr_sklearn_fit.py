@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,7 +20,7 @@ from sklearn.mixture import GaussianMixture
 
 
 def main() -> int:
-    spec: dict[str, Any] = json.loads(open(sys.argv[1]).read())
+    spec: dict[str, Any] = json.loads(Path(sys.argv[1]).read_text())
     x = np.array(spec["data"])
     means_init = np.array(spec["means_init"])
     # Population variance (ddof 0), the share's base in touchdown's fit.
