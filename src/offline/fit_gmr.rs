@@ -104,12 +104,7 @@ pub fn train(
             }
             let mine = |c: &&Candidate| c.convention == conv && c.reg_kind == kind;
             for _ in 0..MAX_EXTENSIONS {
-                let Some((k, reg)) = tried
-                    .iter()
-                    .filter(mine)
-                    .min_by(|a, b| a.val_ade.total_cmp(&b.val_ade))
-                    .map(|c| (c.components, c.reg))
-                else {
+                let Some((k, reg)) = best_of(&tried, mine) else {
                     break;
                 };
                 let regs: Vec<f64> = tried
@@ -131,11 +126,7 @@ pub fn train(
             }
             // Decades are coarse (on the linear set 3e-4 beats both 1e-4 and 1e-3 by 0.1 m):
             // once bracketed, the best is refined by a half-decade step to each side.
-            if let Some((k, reg)) = tried
-                .iter()
-                .filter(mine)
-                .min_by(|a, b| a.val_ade.total_cmp(&b.val_ade))
-                .map(|c| (c.components, c.reg))
+            if let Some((k, reg)) = best_of(&tried, mine)
                 && reg > 0.0
             {
                 for r in [half_decade(reg, -1), half_decade(reg, 1)] {
@@ -156,6 +147,15 @@ pub fn train(
     })?;
     debug_assert_eq!(file.val_ade.len(), HORIZON);
     Ok((file, tried))
+}
+
+/// The (components, reg) of the candidate with the lowest validation error among `which`.
+fn best_of(tried: &[Candidate], which: impl Fn(&&Candidate) -> bool) -> Option<(usize, f64)> {
+    tried
+        .iter()
+        .filter(which)
+        .min_by(|a, b| a.val_ade.total_cmp(&b.val_ade))
+        .map(|c| (c.components, c.reg))
 }
 
 /// `reg` moved `by` decades, keeping its digits (3e-4 → 3e-5, not 2.9999999999999997e-5), so

@@ -98,7 +98,6 @@ impl SurpriseConfig {
             table,
             model,
             windows: HashMap::new(),
-            window_count: 0,
             window_order: VecDeque::new(),
             waiting: HashMap::new(),
             order: VecDeque::new(),
@@ -125,8 +124,7 @@ pub struct SurpriseStage {
     /// Recent windows by vehicle and seq: a prediction's own and the one holding its future
     /// (by vehicle first, so a lookup borrows the prediction's vehicle rather than copying it).
     windows: HashMap<String, HashMap<u64, Window>>,
-    /// How many `windows` holds, and in which order they came (the oldest is dropped first).
-    window_count: usize,
+    /// The order `windows` came in, one entry each (the oldest is dropped first).
     window_order: VecDeque<Key>,
     /// Predictions waiting for their future, by (vehicle, window seq).
     waiting: HashMap<Key, Prediction>,
@@ -215,17 +213,14 @@ impl SurpriseStage {
         let seq = w.seq;
         let of = self.windows.entry(vehicle.clone()).or_default();
         if of.insert(seq, w).is_none() {
-            self.window_count += 1;
             self.window_order.push_back((vehicle.clone(), seq));
         }
-        while self.window_count > self.cfg.max_windows {
+        while self.window_order.len() > self.cfg.max_windows {
             let Some((v, s)) = self.window_order.pop_front() else {
                 break;
             };
             if let Some(of) = self.windows.get_mut(&v) {
-                if of.remove(&s).is_some() {
-                    self.window_count -= 1;
-                }
+                of.remove(&s);
                 if of.is_empty() {
                     self.windows.remove(&v);
                 }

@@ -70,6 +70,21 @@ fn flat(v: &serde_json::Value) -> Vec<f64> {
     }
 }
 
+/// Runs a Python peer of `tests/peers/` on a spec file and returns the JSON it prints.
+fn peer(script: &str, spec: &std::path::Path) -> serde_json::Value {
+    let out = std::process::Command::new(common::python())
+        .arg(common::root().join("tests/peers").join(script))
+        .arg(spec)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{script}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 fn compare(name: &str, gmm: &Gmm, dx: usize, xs: &[DVector<f64>]) {
     let dir = tempfile::tempdir().unwrap();
     let spec = dir.path().join("spec.json");
@@ -81,17 +96,8 @@ fn compare(name: &str, gmm: &Gmm, dx: usize, xs: &[DVector<f64>]) {
         "xs": xs.iter().map(|x| x.iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>(),
     });
     std::fs::write(&spec, json.to_string()).unwrap();
-    let out = std::process::Command::new(common::python())
-        .arg(common::root().join("tests/peers/gmr_reference.py"))
-        .arg(&spec)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "gmr_reference.py: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let want: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let want: Vec<serde_json::Value> =
+        serde_json::from_value(peer("gmr_reference.py", &spec)).unwrap();
     // One answer per input: a peer that printed nothing (or less) must fail, not pass.
     assert_eq!(
         want.len(),
@@ -230,17 +236,7 @@ fn an_isotropic_fit_is_scikit_learns_reg_covar_fixed_point() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("spec.json");
     std::fs::write(&path, spec.to_string()).unwrap();
-    let out = std::process::Command::new(common::python())
-        .arg(common::root().join("tests/peers/gmr_sklearn_fit.py"))
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "gmr_sklearn_fit.py: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let want: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let want = peer("gmr_sklearn_fit.py", &path);
     assert_eq!(want["converged"], true);
     let reg_covar = want["reg_covar"].as_f64().unwrap();
     assert!(
