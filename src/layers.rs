@@ -9,7 +9,8 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Top-level modules from the bottom up; a module may use those at its own index or below.
-/// Sources, stages and sinks share one layer but never use each other.
+/// Modules that share a layer (sources, stages and sinks; analysis and tools) never use each
+/// other.
 const LAYERS: &[&[&str]] = &[
     &["core"],
     &["formats"],
@@ -19,7 +20,10 @@ const LAYERS: &[&[&str]] = &[
     &["sources", "stages", "sinks"],
     &["pipeline"],
     &["runtime"],
-    &["offline"],
+    // What runs on top of the runtime: analysis of recorded data, and the operators' tools.
+    &["analysis", "tools"],
+    // Benchmarks measure everything below them.
+    &["bench"],
     // The binary: `main.rs` and `cli/`, which reach the library as `touchdown::`.
     &["cli", "main"],
 ];

@@ -13,26 +13,29 @@
 //! | core | [`core`] | messages, trajectories and their statistics, sampling designs, the resampler |
 //! | formats | [`formats`] | flight logs, window files, Arrow tables of bus messages |
 //! | models | [`predict`] | every model's math (cv, GMR, GAN through ONNX, the simulated process), the simulator, the window stage's core |
-//! | bus | [`bus`] | the bus contract and its backends (zenoh, in-memory) |
-//! | component | [`component`] | the component contract: build context, a component's view of the bus |
-//! | components | [`sources`], [`stages`], [`sinks`] | one file per component type, its config beside it |
+//! | bus | [`bus`] | the bus contract and its backends (zenoh, iceoryx2 shared memory, in-memory) |
+//! | component | [`component`] | the component contract: build context, registration ([`component::Spec`]), a component's view of the bus |
+//! | components | [`sources`], [`stages`], [`sinks`] | one file per component type, its config and registration beside it |
 //! | pipeline | [`pipeline`] | pipeline files: parse, check, build |
 //! | runtime | [`runtime`] | running components on a bus |
-//! | offline tools | [`offline`] | eval, labelled sets, fits, report, bench |
+//! | analysis, tools | [`analysis`], [`tools`] | eval, labelled sets, fits, calibration, alerts, report; `watch`, `mavsim` |
+//! | benchmarks | [`bench`] | every `touchdown bench` measurement |
 //!
 //! The binary (`main.rs`, `cli/`) sits on top: one file per verb.
 
+pub mod analysis;
+pub mod bench;
 pub mod bus;
 pub mod component;
 pub mod core;
 pub mod formats;
-pub mod offline;
 pub mod pipeline;
 pub mod predict;
 pub mod runtime;
 pub mod sinks;
 pub mod sources;
 pub mod stages;
+pub mod tools;
 
 #[cfg(test)]
 mod layers;

@@ -30,6 +30,7 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use serde::Deserialize;
 use thiserror::Error;
@@ -38,40 +39,21 @@ use toml::Spanned;
 use crate::bus::routed::Routes;
 use crate::bus::shm_payload::{MAX_SAMPLES, has_layout};
 use crate::bus::{BusConfig, Topic, Transport};
+use crate::component::spec::{Registration, Spec, parse_config};
 use crate::component::{BuildCx, BuildError, Component, UpstreamDt};
 use crate::core::msg::validate_id;
-use crate::sinks::SinkConfig;
-use crate::sources::SourceConfig;
-use crate::stages::StageConfig;
 
 mod hosts;
 pub use hosts::HostConfig;
 
-/// Where a component is: a source reads nothing, a stage transforms one input, a sink writes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    Source,
-    Stage,
-    Sink,
-}
+pub use crate::component::spec::Role;
 
-impl Role {
-    fn section(self) -> &'static str {
-        match self {
-            Role::Source => "sources",
-            Role::Stage => "stages",
-            Role::Sink => "sinks",
-        }
-    }
-}
-
-/// A component's typed config.
-#[derive(Debug, Clone)]
-pub enum ComponentConfig {
-    Source(SourceConfig),
-    Stage(StageConfig),
-    Sink(SinkConfig),
-}
+/// Every component type there is: each registry lists its layer's types.
+const REGISTRY: &[&[Registration]] = &[
+    crate::sources::REGISTRY,
+    crate::stages::REGISTRY,
+    crate::sinks::REGISTRY,
+];
 
 /// One component of a pipeline.
 #[derive(Debug, Clone)]
@@ -84,7 +66,8 @@ pub struct Entry {
     /// The edge machine it runs on (a label): links between components of one host may take
     /// shared memory (`[bus] local`).
     pub host: Option<String>,
-    pub config: ComponentConfig,
+    /// Its typed config, which answers for its type (consumes, emits, joins, builds).
+    pub config: Arc<dyn Spec>,
     pub location: Location,
 }
 
@@ -395,10 +378,7 @@ impl Pipeline {
     /// Applications outside the pipeline that `entry` waits for before it starts (a gateway's
     /// `wait_for`): liveliness tokens on the site's health keys.
     pub fn external_consumers(&self, entry: &Entry) -> BTreeSet<String> {
-        match &entry.config {
-            ComponentConfig::Sink(c) => c.wait_for().iter().cloned().collect(),
-            _ => BTreeSet::new(),
-        }
+        entry.config.wait_for().iter().cloned().collect()
     }
 
     /// Links whose transport cannot work as configured.
@@ -438,7 +418,7 @@ impl Pipeline {
             }
         }
         for e in &self.components {
-            if matches!(&e.config, ComponentConfig::Sink(c) if c.is_gateway()) {
+            if e.config.forwards_shared_memory() {
                 for t in &e.inputs {
                     if self.transport(t) != Transport::Iceoryx2 {
                         out.push(Problem {
@@ -451,9 +431,9 @@ impl Pipeline {
                     }
                 }
             }
-            if let (ComponentConfig::Stage(c), Some(t)) = (&e.config, &e.output)
+            if let Some(t) = &e.output
                 && self.transport(t) == Transport::Iceoryx2
-                && let Some(n) = c.samples()
+                && let Some(n) = e.config.samples()
                 && n > MAX_SAMPLES
             {
                 out.push(Problem {
@@ -477,10 +457,7 @@ impl Pipeline {
             .components
             .iter()
             .filter(|e| e.output.as_ref() == Some(input))
-            .filter_map(|e| match &e.config {
-                ComponentConfig::Stage(c) => c.output_dt(),
-                _ => None,
-            })
+            .filter_map(|e| e.config.output_dt())
             .collect();
         match dts.as_slice() {
             [] => UpstreamDt::None,
@@ -505,11 +482,7 @@ impl Pipeline {
     /// Builds one component. Opens no bus and writes nothing.
     pub fn build(&self, entry: &Entry) -> Result<Box<dyn Component>, BuildError> {
         let cx = self.build_cx(entry);
-        match &entry.config {
-            ComponentConfig::Source(c) => c.build(&cx),
-            ComponentConfig::Stage(c) => c.build(&cx),
-            ComponentConfig::Sink(c) => c.build(&cx),
-        }
+        entry.config.component(&cx)
     }
 
     /// Builds every component (as `touchdown check` does) and lists what refuses to, each at
@@ -694,12 +667,7 @@ fn parse_entry(
     if let Err(e) = validate_id("component", &id) {
         errs.push(e.to_string());
     }
-    let typed = match role {
-        Role::Source => SourceConfig::parse(&type_name, t).map(ComponentConfig::Source),
-        Role::Stage => StageConfig::parse(&type_name, t).map(ComponentConfig::Stage),
-        Role::Sink => SinkConfig::parse(&type_name, t).map(ComponentConfig::Sink),
-    };
-    let config = match typed {
+    let config = match parse_config(REGISTRY, role, &type_name, t) {
         Ok(c) => c,
         Err(e) => {
             errs.push(format!("{:?} (type {type_name:?}): {e}", id));
@@ -707,15 +675,8 @@ fn parse_entry(
         }
     };
     let mut msgs = errs;
-    msgs.extend(match &config {
-        ComponentConfig::Source(c) => c.problems(),
-        ComponentConfig::Stage(c) => c.problems(),
-        ComponentConfig::Sink(c) => c.problems(),
-    });
-    if let ComponentConfig::Stage(c) = &config
-        && inputs.len() > 1
-        && !c.joins()
-    {
+    msgs.extend(config.problems());
+    if role == Role::Stage && inputs.len() > 1 && !config.joins() {
         msgs.push(format!(
             "type {type_name:?} takes one input, not {}",
             inputs.len()
@@ -731,8 +692,14 @@ fn parse_entry(
         config,
         location,
     };
+    // A topic listed twice would reach the component twice (a sink would write each row twice).
+    for (i, t) in entry.inputs.iter().enumerate() {
+        if entry.inputs[..i].contains(t) {
+            msgs.push(format!("input {t} is listed twice"));
+        }
+    }
     for t in &entry.inputs {
-        if !accepts(&entry, t) {
+        if !entry.config.accepts(t) {
             msgs.push(format!(
                 "type {:?} cannot take {t} as input",
                 entry.type_name
@@ -740,27 +707,11 @@ fn parse_entry(
         }
     }
     if let Some(t) = &entry.output
-        && !emits(&entry, t)
+        && !entry.config.emits(t)
     {
         msgs.push(format!("type {:?} cannot produce {t}", entry.type_name));
     }
     Ok((entry, msgs))
-}
-
-fn accepts(e: &Entry, t: &Topic) -> bool {
-    match &e.config {
-        ComponentConfig::Source(_) => false,
-        ComponentConfig::Stage(c) => c.accepts(t),
-        ComponentConfig::Sink(_) => true,
-    }
-}
-
-fn emits(e: &Entry, t: &Topic) -> bool {
-    match &e.config {
-        ComponentConfig::Source(_) => *t == Topic::Position,
-        ComponentConfig::Stage(c) => c.emits(t),
-        ComponentConfig::Sink(_) => false,
-    }
 }
 
 fn check_wiring(path: &Path, components: &[Entry]) -> Vec<Problem> {
@@ -985,5 +936,36 @@ router = ["tcp/10.0.0.1:7447"]
         assert!(e.contains("at most 64"), "{e}");
         let ok = gmr.replace("samples = 65", "samples = 64");
         parse(&text("", "", &ok)).unwrap();
+    }
+
+    /// A topic listed twice by one component is refused at the component's place (a sink
+    /// obeying it would write each row twice); each kind of wiring mistake is named there.
+    #[test]
+    fn an_input_listed_twice_is_refused_where_it_is() {
+        let t = text("", "", "").replace(
+            r#"inputs = ["position", "prediction/cv"]"#,
+            r#"inputs = ["position", "prediction/cv", "position"]"#,
+        );
+        let e = problems(&t);
+        let sink_line = t.lines().position(|l| l == "[[sinks]]").unwrap() + 1;
+        assert!(
+            e.contains(&format!(
+                "p.toml:{sink_line}:1: sinks \"sink\": input position is listed twice"
+            )),
+            "{e}"
+        );
+        // The same for a joining stage, and a stage's wrong input and output are named by type.
+        let score = "[[stages]]\nid = \"sc\"\ntype = \"score\"\ninputs = [\"window\", \"window\"]\noutput = \"score\"\nmodel = \"m\"\n";
+        let e = problems(&text("", "", score));
+        assert!(
+            e.contains("stages \"sc\": input window is listed twice"),
+            "{e}"
+        );
+        let bad = text("", "", "").replace("output = \"prediction/cv\"", "output = \"score\"");
+        let e = problems(&bad);
+        assert!(e.contains("type \"cv\" cannot produce score"), "{e}");
+        let e = problems(&text("", "", "").replace("type = \"cv\"", "type = \"cvv\""));
+        let known = r#"unknown stage type "cvv" (known: ["window", "cv", "gmr", "gan", "score", "error", "accuracy", "surprise"])"#;
+        assert!(e.contains(known), "{e}");
     }
 }

@@ -52,18 +52,22 @@ pub struct Sweep {
     pub removed: usize,
 }
 
-fn err(what: &'static str, key: &str, e: impl Debug) -> BusError {
+fn err(
+    what: &'static str,
+    key: &str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> BusError {
     BusError::Declare {
         what,
         key: key.to_string(),
-        why: format!("{e:?}"),
+        source: Box::new(e),
     }
 }
 
-fn put_err(key: &str, e: impl Debug) -> BusError {
+fn put_err(key: &str, e: impl std::error::Error + Send + Sync + 'static) -> BusError {
     BusError::Put {
         key: key.to_string(),
-        why: format!("{e:?}"),
+        source: Box::new(e),
     }
 }
 
@@ -799,11 +803,12 @@ impl Bus for Iceoryx2Bus {
         Ok(())
     }
 
+    /// Shared memory alone reaches no application: only [`super::routed::RoutedBus`], which
+    /// the runtime gives a process with local links, has a zenoh face to forward to.
     fn export(&self, topic: &Topic) -> Result<Option<Box<dyn Publish>>, BusError> {
-        Err(BusError::Declare {
-            what: "gateway publisher",
-            key: topic.root(&self.site),
-            why: "a shared-memory bus alone has no zenoh face".into(),
+        Err(BusError::NoFace {
+            backend: self.name(),
+            topic: topic.to_string(),
         })
     }
 

@@ -207,14 +207,20 @@ impl BusConfig {
 pub enum BusError {
     #[error("cannot open zenoh session: {0}")]
     Open(String),
-    #[error("cannot declare {what} on {key}: {why}")]
+    /// The backend's own error is kept as the source, its type intact.
+    #[error("cannot declare {what} on {key}: {source}")]
     Declare {
         what: &'static str,
         key: String,
-        why: String,
+        #[source]
+        source: BackendError,
     },
-    #[error("cannot publish on {key}: {why}")]
-    Put { key: String, why: String },
+    #[error("cannot publish on {key}: {source}")]
+    Put {
+        key: String,
+        #[source]
+        source: BackendError,
+    },
     #[error("consumers not alive after {secs} s: {missing:?} (start them, or check bus.connect)")]
     StartupTimeout { secs: f64, missing: Vec<String> },
     #[error(
@@ -229,7 +235,18 @@ pub enum BusError {
         "{topic} has no shared-memory layout: link it over zenoh ([bus.links] \"{topic}\" = \"zenoh\")"
     )]
     NoSharedMemory { topic: String },
+    /// A gateway asked a backend that reaches no application to forward `topic`.
+    #[error(
+        "the {backend} bus has no zenoh face to forward {topic} to (a gateway needs zenoh beside shared memory)"
+    )]
+    NoFace {
+        backend: &'static str,
+        topic: String,
+    },
 }
+
+/// A backend's error (zenoh's, iceoryx2's), kept as it came.
+pub type BackendError = Box<dyn std::error::Error + Send + Sync>;
 
 /// A message as a backend delivered it: still encoded (zenoh's JSON), or the value itself.
 #[derive(Debug, Clone)]

@@ -187,7 +187,7 @@ fn declare_handshake(
         .map_err(|e| BusError::Declare {
             what,
             key,
-            why: e.to_string(),
+            source: e,
         })
 }
 
@@ -239,7 +239,7 @@ impl Bus for ZenohBus {
             .map_err(|e| BusError::Declare {
                 what: "forwarding thread",
                 key: key.clone(),
-                why: e.to_string(),
+                source: e.into(),
             })?;
         let sub = self
             .session
@@ -295,7 +295,7 @@ impl Bus for ZenohBus {
             .map_err(|e| BusError::Declare {
                 what: "subscriber",
                 key,
-                why: e.to_string(),
+                source: e,
             })?;
         Ok(Box::new(sub))
     }
@@ -327,7 +327,7 @@ impl Bus for ZenohBus {
                 .map_err(|e| BusError::Declare {
                     what: "credit subscriber",
                     key,
-                    why: e.to_string(),
+                    source: e,
                 })?;
             declared.push(Box::new(credits));
             let g = gate.clone();
@@ -346,7 +346,7 @@ impl Bus for ZenohBus {
                 .map_err(|e| BusError::Declare {
                     what: "liveliness subscriber",
                     key,
-                    why: e.to_string(),
+                    source: e,
                 })?;
             declared.push(Box::new(alive));
         }
@@ -389,7 +389,7 @@ impl Bus for ZenohBus {
             .map_err(|err| BusError::Declare {
                 what: "liveliness token",
                 key,
-                why: err.to_string(),
+                source: err,
             })?;
         Ok(Box::new(token))
     }
@@ -408,7 +408,7 @@ impl Bus for ZenohBus {
             .map_err(|e| BusError::Declare {
                 what: "liveliness subscriber",
                 key,
-                why: e.to_string(),
+                source: e,
             })?;
         let mut missing = ids.clone();
         let deadline = Instant::now() + timeout;
@@ -469,7 +469,7 @@ impl Bus for ZenohBus {
                 .wait()
                 .map_err(|e| BusError::Put {
                     key: root.clone(),
-                    why: e.to_string(),
+                    source: e,
                 })?;
             probes += 1;
             let next = (Instant::now() + PROBE_EVERY).min(deadline);
@@ -510,10 +510,7 @@ impl Bus for ZenohBus {
             .encoding(encoding_of::<crate::core::msg::Stats>())
             .congestion_control(CongestionControl::Drop)
             .wait()
-            .map_err(|e| BusError::Put {
-                key,
-                why: e.to_string(),
-            })
+            .map_err(|e| BusError::Put { key, source: e })
     }
 
     fn close(&self) {
@@ -687,7 +684,7 @@ impl Listened {
         let declare_err = |what: &'static str, e: zenoh::Error| BusError::Declare {
             what,
             key: key.clone(),
-            why: e.to_string(),
+            source: e,
         };
         let publisher = session
             .declare_publisher(key.clone())
@@ -726,10 +723,7 @@ impl Publish for Output {
         };
         // One encoding, shared by both puts (ZBytes clones share the buffer).
         let payload = zenoh::bytes::ZBytes::from(msg.encode());
-        let failed = |key: String, e: zenoh::Error| BusError::Put {
-            key,
-            why: e.to_string(),
-        };
+        let failed = |key: String, e: zenoh::Error| BusError::Put { key, source: e };
         let key = self.topic.pipe_key(&self.site, vehicle);
         let put = self
             .session
@@ -772,10 +766,7 @@ impl Publish for Output {
                 .encoding(encoding_of::<EndOfStream>())
                 .congestion_control(cc)
                 .wait()
-                .map_err(|e| BusError::Put {
-                    key,
-                    why: e.to_string(),
-                })?;
+                .map_err(|e| BusError::Put { key, source: e })?;
         }
         Ok(())
     }

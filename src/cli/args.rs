@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
-use touchdown::offline::report::render::Format;
+use touchdown::analysis::report::render::Format;
 use touchdown::pipeline::{Override, Pipeline};
 
 #[derive(Debug, Parser)]
@@ -18,6 +18,26 @@ use touchdown::pipeline::{Override, Pipeline};
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+}
+
+/// How models that draw samples draw them: one place for the seed and the design, and their
+/// defaults.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct NoiseArgs {
+    /// Seed of the random draws.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// How a window's K noise rows (GAN) or rollouts (process) depend on each other.
+    #[arg(long, value_enum, default_value = "lhs")]
+    pub noise: touchdown::core::sampling::Design,
+}
+
+/// Raw flights resampled into windows as the window stage does.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct ResampleArgs {
+    /// The window stage's max_gap (s): a longer gap between fixes starts a new track.
+    #[arg(long, default_value_t = touchdown::predict::windower::DEFAULT_MAX_GAP)]
+    pub max_gap: f64,
 }
 
 /// Options that change a pipeline file as it is loaded.
@@ -225,11 +245,8 @@ pub struct EvalArgs {
     /// statistic's small-sample bias is small.
     #[arg(long, default_value_t = 500)]
     pub spread_samples: usize,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// How a window's K noise rows (GAN) or rollouts (process) depend on each other.
-    #[arg(long, value_enum, default_value = "lhs")]
-    pub noise: touchdown::core::sampling::Design,
+    #[command(flatten)]
+    pub noise: NoiseArgs,
     /// Rollouts per trajectory for --model floor.
     #[arg(long, default_value_t = 2000)]
     pub floor_samples: usize,
@@ -289,9 +306,8 @@ pub enum FitCommand {
         /// does); for window files, the step they were sampled at, if they were.
         #[arg(long)]
         dt: Option<f64>,
-        /// The window stage's max_gap, for raw flights.
-        #[arg(long, default_value_t = 0.5)]
-        max_gap: f64,
+        #[command(flatten)]
+        resample: ResampleArgs,
         /// For raw flights: keep every N-th trajectory of a flight (neighbours are near-duplicates).
         #[arg(long, default_value_t = 1)]
         stride: usize,
@@ -367,10 +383,13 @@ pub enum BenchCommand {
             value_delimiter = ',',
             default_value = "iceoryx2,zenoh,zenoh-router,zenoh-router-tls"
         )]
-        links: Vec<touchdown::offline::bench_bus::Link>,
+        links: Vec<touchdown::bench::bus::Link>,
         /// Where the generated pipelines and the stage's logs go.
         #[arg(long, default_value = "out/bench-bus")]
         out: PathBuf,
+        /// The script that makes the TLS link's test certificates (the checkout's, by default).
+        #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/ops/zenoh/make-certs"))]
+        make_certs: PathBuf,
         /// Also write the rows as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -391,7 +410,7 @@ pub enum BenchCommand {
             value_delimiter = ',',
             default_value = "none,slow,stuck"
         )]
-        cases: Vec<touchdown::offline::bench_slow_client::Case>,
+        cases: Vec<touchdown::bench::slow_client::Case>,
         /// The `touchdown` that runs the pipeline (default: this one), to measure another build.
         #[arg(long)]
         bin: Option<PathBuf>,
@@ -527,7 +546,7 @@ pub enum FlightsCommand {
         #[arg(long)]
         flight: String,
         #[arg(long, value_enum)]
-        kind: touchdown::offline::perturb::Kind,
+        kind: touchdown::analysis::perturb::Kind,
         /// Seconds after the flight's first fix.
         #[arg(long)]
         at: f64,
@@ -622,8 +641,8 @@ pub struct SpreadArgs {
     /// For window files: windows_index.csv, to label windows by their raw flight.
     #[arg(long)]
     pub index: Option<PathBuf>,
-    #[arg(long, default_value_t = 0.5)]
-    pub max_gap: f64,
+    #[command(flatten)]
+    pub resample: ResampleArgs,
     /// Keep every N-th window of a flight.
     #[arg(long, default_value_t = 1)]
     pub stride: usize,
@@ -637,10 +656,8 @@ pub struct SpreadArgs {
     /// The coverage each step's gain aims at.
     #[arg(long, default_value_t = 0.9)]
     pub target: f64,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    #[arg(long, value_enum, default_value = "lhs")]
-    pub noise: touchdown::core::sampling::Design,
+    #[command(flatten)]
+    pub noise: NoiseArgs,
     /// Print the tables without writing spread.json.
     #[arg(long)]
     pub dry_run: bool,
@@ -659,15 +676,13 @@ pub struct SurpriseArgs {
     /// Of those, only these flights (comma-separated; all if none).
     #[arg(long, value_delimiter = ',')]
     pub flights: Vec<String>,
-    #[arg(long, default_value_t = 0.5)]
-    pub max_gap: f64,
+    #[command(flatten)]
+    pub resample: ResampleArgs,
     /// Samples per window, as the gan stage draws them.
     #[arg(long, default_value_t = 20)]
     pub samples: usize,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    #[arg(long, value_enum, default_value = "lhs")]
-    pub noise: touchdown::core::sampling::Design,
+    #[command(flatten)]
+    pub noise: NoiseArgs,
     /// The score stage `surprise` alerts on unless its pipeline says otherwise.
     #[arg(long, value_enum, default_value = "energy")]
     pub default_score: touchdown::predict::surprise_table::ScoreKind,
@@ -692,19 +707,17 @@ pub struct AlertsArgs {
         value_delimiter = ',',
         default_value = "none,gust,abort,stuck,jump"
     )]
-    pub kinds: Vec<touchdown::offline::perturb::Kind>,
+    pub kinds: Vec<touchdown::analysis::perturb::Kind>,
     /// Perturbations per flight and kind, at seeded times.
     #[arg(long, default_value_t = 20)]
     pub per_flight: usize,
     /// Alert when p < alpha.
     #[arg(long, default_value_t = 0.01)]
     pub alpha: f64,
-    #[arg(long, default_value_t = 0.5)]
-    pub max_gap: f64,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    #[arg(long, value_enum, default_value = "lhs")]
-    pub noise: touchdown::core::sampling::Design,
+    #[command(flatten)]
+    pub resample: ResampleArgs,
+    #[command(flatten)]
+    pub noise: NoiseArgs,
     #[arg(long, value_enum, default_value = "markdown")]
     pub format: Format,
 }

@@ -6,8 +6,8 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 
 use super::args::{BenchCommand, PipelineArgs, overrides};
+use touchdown::bench::{median, median_per_item, run_length};
 use touchdown::core::trajectory::split;
-use touchdown::offline::bench::{median, median_per_item, run_length};
 use touchdown::predict::gmr::model::GmrModel;
 
 pub fn execute(what: BenchCommand) -> Result<()> {
@@ -26,11 +26,13 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             buffer,
             links,
             out,
+            make_certs,
             json,
         } => bench_bus(
-            touchdown::offline::bench_bus::BusBench {
+            touchdown::bench::bus::BusBench {
                 exe: std::env::current_exe()?,
                 dir: out,
+                make_certs,
                 loads: vehicles,
                 seconds,
                 idle_seconds: idle,
@@ -67,7 +69,7 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             out,
             json,
         } => bench_soak(
-            touchdown::offline::bench_soak::SoakBench {
+            touchdown::bench::soak::SoakBench {
                 exe: std::env::current_exe()?,
                 root: std::env::current_dir()?,
                 out,
@@ -110,13 +112,13 @@ pub fn execute(what: BenchCommand) -> Result<()> {
     }
 }
 
-fn bench_soak(b: touchdown::offline::bench_soak::SoakBench, json: Option<&Path>) -> Result<()> {
+fn bench_soak(b: touchdown::bench::soak::SoakBench, json: Option<&Path>) -> Result<()> {
     anyhow::ensure!(
         b.root.join("models/gmr-linear/gmr.json").exists(),
         "run it from the repository (models/gmr-linear is read from there)"
     );
     let (vehicles, rate, minutes, every) = (b.vehicles, b.rate, b.minutes, b.kill_every);
-    let r = touchdown::offline::bench_soak::run(&b)?;
+    let r = touchdown::bench::soak::run(&b)?;
     println!(
         "soak: simulate at {vehicles} vehicles ({rate} fixes/s each) -> window -> cv, gmr -> parquet, each its own process through a router, a slow application attached, a stage SIGKILLed and restarted every {every} s; {minutes} min, {:.0} s with the drain\n",
         r.seconds
@@ -180,12 +182,12 @@ fn bench_slow_client(
     pipeline: &Path,
     speed: f64,
     delay_ms: f64,
-    cases: &[touchdown::offline::bench_slow_client::Case],
+    cases: &[touchdown::bench::slow_client::Case],
     bin: Option<std::path::PathBuf>,
     out: std::path::PathBuf,
     json: Option<&Path>,
 ) -> Result<()> {
-    use touchdown::offline::bench_slow_client::{SlowClientBench, run};
+    use touchdown::bench::slow_client::{SlowClientBench, run};
     use touchdown::pipeline::{Pipeline, Role};
     anyhow::ensure!(
         delay_ms >= 0.0 && delay_ms.is_finite(),
@@ -243,8 +245,8 @@ fn bench_slow_client(
     Ok(())
 }
 
-fn bench_bus(b: touchdown::offline::bench_bus::BusBench, json: Option<&Path>) -> Result<()> {
-    use touchdown::offline::bench_bus::run;
+fn bench_bus(b: touchdown::bench::bus::BusBench, json: Option<&Path>) -> Result<()> {
+    use touchdown::bench::bus::run;
     let (seconds, idle, flood, buffer) = (b.seconds, b.idle_seconds, b.flood, b.buffer);
     let links = b.links.clone();
     let rows = run(&b)?;
@@ -320,7 +322,7 @@ fn bench_pipeline(pipeline: &Path, repeat: usize, out: &Path, args: &PipelineArg
     if repeat == 0 {
         bail!("--repeat must be >= 1");
     }
-    let runs = touchdown::offline::bench::bench_pipeline(pipeline, &overrides(args), out, repeat)?;
+    let runs = touchdown::bench::pipeline::bench_pipeline(pipeline, &overrides(args), out, repeat)?;
     println!("| run | positions | seconds | positions/s |\n|---|---|---|---|");
     for (i, r) in runs.iter().enumerate() {
         println!(
@@ -626,15 +628,15 @@ fn bench_score(dir: &Path, data: &Path, batches: &[usize], repeat: usize) -> Res
 
 /// The mavlink source on loopback: each rate `repeat` times, medians side by side.
 fn bench_mavlink(rates: &[f64], seconds: f64, aircraft: u32, repeat: usize) -> Result<()> {
-    use touchdown::offline::bench::median;
-    use touchdown::offline::bench_mavlink::run_once;
+    use touchdown::bench::mavlink::run_once;
+    use touchdown::bench::median;
     if aircraft == 0 || repeat == 0 || seconds.is_nan() || seconds <= 0.0 {
         anyhow::bail!("--aircraft, --repeat and --seconds must be > 0");
     }
     println!(
         "mavlink source, loopback UDP, {aircraft} aircraft, {seconds} s a run, median of {repeat} runs (runs interleaved across rates)"
     );
-    let mut rows: Vec<Vec<touchdown::offline::bench_mavlink::MavlinkBenchRow>> =
+    let mut rows: Vec<Vec<touchdown::bench::mavlink::MavlinkBenchRow>> =
         vec![Vec::new(); rates.len()];
     for _ in 0..repeat {
         for (i, r) in rates.iter().enumerate() {
@@ -646,7 +648,7 @@ fn bench_mavlink(rates: &[f64], seconds: f64, aircraft: u32, repeat: usize) -> R
     );
     println!("|---|---|---|---|---|---|---|");
     for (r, runs) in rates.iter().zip(&rows) {
-        let m = |f: &dyn Fn(&touchdown::offline::bench_mavlink::MavlinkBenchRow) -> f64| {
+        let m = |f: &dyn Fn(&touchdown::bench::mavlink::MavlinkBenchRow) -> f64| {
             median(&runs.iter().map(f).collect::<Vec<f64>>())
         };
         let lost_max = runs.iter().map(|x| x.lost).max().unwrap_or(0);

@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 
 use super::args::{AlertsArgs, SpreadArgs, SurpriseArgs};
+use touchdown::analysis::alerts::{AlertsConfig, fit_surprise, markdown, measure};
+use touchdown::analysis::calibrate::{NamedSet, SetSpec, fit_spread, load_set};
 use touchdown::formats::flight_log::{LoggedFlight, read_flights};
-use touchdown::offline::alerts::{AlertsConfig, fit_surprise, markdown, measure};
-use touchdown::offline::calibrate::{NamedSet, SetSpec, fit_spread, load_set};
 use touchdown::predict::gan::{Discriminator, Generator};
 use touchdown::predict::spread;
 use touchdown::predict::surprise_table::SurpriseFile;
@@ -26,7 +26,7 @@ pub fn spread(a: SpreadArgs) -> Result<()> {
         data,
         index: a.index.clone(),
         dt,
-        max_gap: a.max_gap,
+        max_gap: a.resample.max_gap,
         stride: a.stride,
         flights,
     };
@@ -63,9 +63,9 @@ pub fn spread(a: SpreadArgs) -> Result<()> {
         a.fit_samples,
         &a.check_samples,
         a.target,
-        (a.seed, a.noise),
+        (a.noise.seed, a.noise.noise),
     )?;
-    println!("{}", touchdown::offline::calibrate::markdown(&file));
+    println!("{}", touchdown::analysis::calibrate::markdown(&file));
     if a.dry_run {
         return Ok(());
     }
@@ -118,12 +118,12 @@ pub fn surprise(a: SurpriseArgs) -> Result<()> {
         &mut d,
         &flights,
         data,
-        touchdown::offline::alerts::Draw {
+        touchdown::analysis::alerts::Draw {
             dt,
-            max_gap: a.max_gap,
+            max_gap: a.resample.max_gap,
             samples: a.samples,
-            seed: a.seed,
-            design: a.noise,
+            seed: a.noise.seed,
+            design: a.noise.noise,
         },
         a.default_score,
     )?
@@ -168,19 +168,19 @@ pub fn alerts(a: AlertsArgs) -> Result<()> {
     }
     let flights = flights_of(&a.data, &a.flights)?;
     let cfg = AlertsConfig {
-        draw: touchdown::offline::alerts::Draw {
+        draw: touchdown::analysis::alerts::Draw {
             dt,
-            max_gap: a.max_gap,
+            max_gap: a.resample.max_gap,
             samples: table.samples,
-            seed: a.seed,
-            design: a.noise,
+            seed: a.noise.seed,
+            design: a.noise.noise,
         },
         alpha: a.alpha,
         per_flight: a.per_flight,
     };
     let rows = measure(&mut g, &mut d, &table, &flights, &a.kinds, &cfg)?;
     match a.format {
-        touchdown::offline::report::render::Format::Json => {
+        touchdown::analysis::report::render::Format::Json => {
             println!("{}", serde_json::to_string_pretty(&rows)?)
         }
         _ => println!("{}", markdown(&rows, a.alpha, &a.gan_model)),

@@ -6,8 +6,8 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 
 use super::args::{EvalArgs, EvalModel};
-use touchdown::offline::eval::ModelEval;
-use touchdown::offline::report::render::Format;
+use touchdown::analysis::eval::ModelEval;
+use touchdown::analysis::report::render::Format;
 
 pub fn execute(args: EvalArgs) -> Result<()> {
     let EvalArgs {
@@ -18,8 +18,7 @@ pub fn execute(args: EvalArgs) -> Result<()> {
         gan_model,
         samples,
         spread_samples,
-        seed,
-        noise,
+        noise: super::args::NoiseArgs { seed, noise },
         floor_samples,
         paper,
         format,
@@ -72,7 +71,7 @@ pub fn execute(args: EvalArgs) -> Result<()> {
     for path in &data {
         // (sampler and sample count, per-step coverage) for each sampling model.
         let mut coverage: Vec<(String, Vec<f64>)> = Vec::new();
-        let (n, mut evals) = touchdown::offline::eval::evaluate_file(path, &predictors)?;
+        let (n, mut evals) = touchdown::analysis::eval::evaluate_file(path, &predictors)?;
         let trajs = touchdown::formats::window_file::read_windows(path)?;
         let mut counts = vec![samples];
         if spread_samples > 0 && spread_samples != samples {
@@ -81,7 +80,7 @@ pub fn execute(args: EvalArgs) -> Result<()> {
         let mut scores = None;
         if let Some(g) = gan.as_mut() {
             for &k in &counts {
-                let ge = touchdown::offline::eval::evaluate_gan(&trajs, g, k, seed, noise)?;
+                let ge = touchdown::analysis::eval::evaluate_gan(&trajs, g, k, seed, noise)?;
                 if k == samples {
                     // Table 2's comparison: the real future against continuations.
                     let mut sets: Vec<(String, Vec<_>)> = vec![
@@ -105,7 +104,7 @@ pub fn execute(args: EvalArgs) -> Result<()> {
                         ));
                     }
                     if let Some(d) = disc.as_mut() {
-                        scores = Some(touchdown::offline::eval::score_table(
+                        scores = Some(touchdown::analysis::eval::score_table(
                             path, &trajs, &sets, d,
                         )?);
                     }
@@ -128,7 +127,7 @@ pub fn execute(args: EvalArgs) -> Result<()> {
         if models.contains(&EvalModel::Process) {
             let p = process_for("process")?;
             for &k in &counts {
-                let pe = touchdown::offline::eval::evaluate_process(&trajs, &p, k);
+                let pe = touchdown::analysis::eval::evaluate_process(&trajs, &p, k);
                 if k == samples {
                     evals.extend(pe.columns);
                 }
@@ -140,7 +139,7 @@ pub fn execute(args: EvalArgs) -> Result<()> {
                 bail!("--floor-samples must be >= 1");
             }
             let p = process_for("floor")?;
-            evals.push(touchdown::offline::eval::evaluate_floor(
+            evals.push(touchdown::analysis::eval::evaluate_floor(
                 &trajs,
                 &p,
                 floor_samples,
@@ -148,7 +147,7 @@ pub fn execute(args: EvalArgs) -> Result<()> {
         }
         if paper {
             evals.extend(
-                touchdown::offline::eval::paper_columns(path)
+                touchdown::analysis::eval::paper_columns(path)
                     .context("--paper: the path names none of vertical, linear, real")?,
             );
         }
@@ -176,7 +175,7 @@ fn render(
     floor_name: Option<&str>,
 ) -> Result<()> {
     match format {
-        touchdown::offline::report::render::Format::Json => {
+        touchdown::analysis::report::render::Format::Json => {
             println!(
                 "{}",
                 serde_json::to_string_pretty(
@@ -184,7 +183,7 @@ fn render(
                 )?
             )
         }
-        touchdown::offline::report::render::Format::Csv => {
+        touchdown::analysis::report::render::Format::Csv => {
             println!("data,model,metric,mean,std,n");
             for e in evals {
                 for (k, v) in e.per_point.iter().enumerate() {
@@ -208,14 +207,14 @@ fn render(
                 );
             }
         }
-        touchdown::offline::report::render::Format::Markdown => {
-            println!("{}", touchdown::offline::eval::markdown(path, n, evals));
-            if let Some(t) = touchdown::offline::eval::paired_markdown(evals, "gmr") {
+        touchdown::analysis::report::render::Format::Markdown => {
+            println!("{}", touchdown::analysis::eval::markdown(path, n, evals));
+            if let Some(t) = touchdown::analysis::eval::paired_markdown(evals, "gmr") {
                 println!("{t}");
             }
             // How far each model is from the best possible point prediction.
             if let Some(t) =
-                floor_name.and_then(|f| touchdown::offline::eval::paired_markdown(evals, f))
+                floor_name.and_then(|f| touchdown::analysis::eval::paired_markdown(evals, f))
             {
                 println!("{t}");
             }

@@ -7,10 +7,10 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::args::{ConventionArg, FitCommand, RegKindArg};
+use touchdown::analysis::fit_gmr::{Components, TrainConfig, train};
+use touchdown::analysis::labelled::{self, Labelled};
 use touchdown::formats::FormatError;
 use touchdown::formats::window_file::{DataKind, data_kind};
-use touchdown::offline::fit_gmr::{Components, TrainConfig, train};
-use touchdown::offline::labelled::{self, Labelled};
 use touchdown::predict::gmr::fit::{FitConfig, RegKind};
 use touchdown::predict::gmr::model::Convention;
 
@@ -19,7 +19,7 @@ pub fn execute(cmd: FitCommand) -> Result<()> {
         data,
         index,
         dt,
-        max_gap,
+        resample: super::args::ResampleArgs { max_gap },
         stride,
         exclude_flights,
         components,

@@ -55,7 +55,7 @@ pub fn execute(what: FlightsCommand) -> Result<()> {
                 bail!("no flight {flight:?} in {}", input.display());
             };
             let t0 = f.samples.first().map(|s| s.0).unwrap_or(0.0);
-            let p = touchdown::offline::perturb::Perturbation {
+            let p = touchdown::analysis::perturb::Perturbation {
                 kind,
                 at: t0 + at,
                 heading: heading.to_radians(),

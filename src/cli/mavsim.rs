@@ -1,10 +1,10 @@
-//! `touchdown mavsim`: recorded flights as live MAVLink aircraft (see `offline::mavsim`).
+//! `touchdown mavsim`: recorded flights as live MAVLink aircraft (see `touchdown::tools::mavsim`).
 
 use anyhow::{Result, bail};
 use mavlink::MavlinkVersion;
 use touchdown::core::geodesy::Origin;
 use touchdown::formats::flight_log::read_flights;
-use touchdown::offline::mavsim::{MavsimConfig, PositionMessage, run};
+use touchdown::tools::mavsim::{MavsimConfig, PositionMessage, run};
 
 use super::args::{MavsimArgs, MavsimMessage};
 

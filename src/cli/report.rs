@@ -5,13 +5,16 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use touchdown::offline::report::render::Format;
+use touchdown::analysis::report::render::Format;
 
 pub fn execute(dir: &Path, format: Format, plot: Option<&Path>, examples: usize) -> Result<()> {
-    let r = touchdown::offline::report::compute(dir, examples)?;
-    print!("{}", touchdown::offline::report::render::render(&r, format));
+    let r = touchdown::analysis::report::compute(dir, examples)?;
+    print!(
+        "{}",
+        touchdown::analysis::report::render::render(&r, format)
+    );
     if let Some(png) = plot {
-        touchdown::offline::report::plot::plot(&r, png)
+        touchdown::analysis::report::plot::plot(&r, png)
             .map_err(anyhow::Error::msg)
             .context("drawing the plot")?;
         eprintln!("plot written to {}", png.display());

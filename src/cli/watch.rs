@@ -1,4 +1,4 @@
-//! `touchdown watch`: the wiring monitor (see `offline::watch`).
+//! `touchdown watch`: the wiring monitor (see `touchdown::tools::watch`).
 
 use std::io::Write;
 use std::time::Duration;
@@ -7,8 +7,8 @@ use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 
 use touchdown::bus::{BusConfig, Mode};
-use touchdown::offline::watch::{Watch, render};
 use touchdown::pipeline::Pipeline;
+use touchdown::tools::watch::{Watch, render};
 
 use super::args::{WatchArgs, WatchFormat};
 

@@ -8,7 +8,7 @@ use std::path::Path;
 
 use super::{BuildCx, Component, ComponentError, Counters, Io, UpstreamDt};
 use crate::bus::memory::Hub;
-use crate::bus::{Bus, BusError, Delivery, Topic};
+use crate::bus::{Bus, BusError, Delivery, Publish, Topic};
 use crate::core::msg::AnyMessage;
 
 /// The producer id the harness feeds every input as.
@@ -69,6 +69,72 @@ pub fn drive(
     output: Option<&Topic>,
     queue: usize,
 ) -> Result<Driven, BusError> {
+    drive_on(component, site, inputs, output, queue, Vec::new())
+}
+
+/// What reached the zenoh face of a gateway under [`drive_exporting`], per forwarded topic, in
+/// order, and the producers whose end of stream was forwarded.
+#[derive(Debug, Default)]
+pub struct Faced {
+    pub data: Vec<(Topic, String, AnyMessage)>,
+    pub ended: Vec<(Topic, String)>,
+}
+
+/// Runs a gateway as [`drive`] does, the inputs whose `exported` entry is true forwarded onto
+/// a second in-memory hub that stands for the zenoh face, where an application subscribes.
+pub fn drive_exporting(
+    component: Box<dyn Component>,
+    site: &str,
+    inputs: &[(Topic, Vec<(String, AnyMessage)>)],
+    exported: &[bool],
+) -> Result<(Driven, Faced), BusError> {
+    let face = Hub::new().bus(site);
+    let (tx, rx) = flume::unbounded();
+    let mut subs = Vec::new();
+    let mut exports: Vec<Option<Box<dyn Publish>>> = Vec::new();
+    let mut faced = Vec::new();
+    for (i, (t, _)) in inputs.iter().enumerate() {
+        if exported.get(i).copied().unwrap_or(false) {
+            subs.push(face.subscribe(t, "application", faced.len(), tx.clone())?);
+            faced.push(t.clone());
+            exports.push(Some(face.publisher(t)?));
+        } else {
+            exports.push(None);
+        }
+    }
+    drop(tx);
+    let driven = drive_on(component, site, inputs, None, 16, exports)?;
+    let mut got = Faced::default();
+    while got.ended.len() < faced.len() {
+        match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(Delivery::Data {
+                input,
+                vehicle,
+                payload,
+                ..
+            }) => {
+                if let crate::bus::Payload::Value(m) = payload {
+                    got.data.push((faced[input].clone(), vehicle, *m));
+                }
+            }
+            Ok(Delivery::End {
+                input, producer, ..
+            }) => got.ended.push((faced[input].clone(), producer)),
+            Err(_) => break,
+        }
+    }
+    drop(subs);
+    Ok((driven, got))
+}
+
+fn drive_on(
+    component: Box<dyn Component>,
+    site: &str,
+    inputs: &[(Topic, Vec<(String, AnyMessage)>)],
+    output: Option<&Topic>,
+    queue: usize,
+    exports: Vec<Option<Box<dyn Publish>>>,
+) -> Result<Driven, BusError> {
     let hub = Hub::new();
     let bus = hub.bus(site);
     let id = "under-test";
@@ -89,6 +155,9 @@ pub fn drive(
     let publisher = output.map(|t| bus.publisher(t)).transpose()?;
     let (stop_tx, stop_rx) = flume::bounded::<()>(1);
     let mut io = Io::new(id, site, rx, stop_rx, wiring, publisher);
+    if !exports.is_empty() {
+        io.set_exports(exports);
+    }
     let (result, counters) = std::thread::scope(|s| {
         let runner = s.spawn(move || {
             let mut result = component.run(&mut io);

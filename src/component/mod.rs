@@ -9,6 +9,7 @@ mod batch;
 mod context;
 pub mod harness;
 mod io;
+pub mod spec;
 
 use std::path::PathBuf;
 
@@ -40,6 +41,15 @@ pub enum ComponentError {
     File { path: PathBuf, why: String },
     #[error(transparent)]
     Model(#[from] OnnxError),
+    /// A socket that could not be opened or used: what was asked (`bind`, `join multicast
+    /// group`, …), on which address, and the system's answer.
+    #[error("cannot {what} {addr}: {source}")]
+    Net {
+        what: &'static str,
+        addr: String,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("panicked")]
     Panicked,
 }
@@ -83,6 +93,9 @@ pub enum BuildError {
         type_name: String,
         want: &'static str,
     },
+    /// A config value the component cannot use, named by its key.
+    #[error("{key}: {why}")]
+    Config { key: &'static str, why: String },
     /// A config value `problems()` would have refused (a config built without a pipeline).
     #[error("{key} = {value} must be in {range}")]
     OutOfRange {

@@ -47,8 +47,11 @@ pub struct WindowConfig {
 fn default_stride() -> u32 {
     1
 }
+/// The largest gap (s) a track is resampled across, unless configured otherwise.
+pub const DEFAULT_MAX_GAP: f64 = 0.5;
+
 fn default_max_gap() -> f64 {
-    0.5
+    DEFAULT_MAX_GAP
 }
 fn default_evict_after() -> f64 {
     60.0

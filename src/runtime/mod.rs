@@ -173,7 +173,7 @@ pub fn run_on(
         declared.push(bus.announce(&e.id)?);
         let (stop_tx, stop_rx) = flume::bounded::<()>(1);
         let mut io = Io::new(&e.id, &p.site, rx, stop_rx, inputs, output);
-        if matches!(&e.config, crate::pipeline::ComponentConfig::Sink(c) if c.is_gateway()) {
+        if e.config.forwards_shared_memory() {
             let exports = e
                 .inputs
                 .iter()

@@ -18,13 +18,14 @@ use serde::Deserialize;
 use tracing::info;
 
 use crate::bus::{Payload, Topic};
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
 use crate::core::msg::{
     Accuracy, Alert, AnyMessage, MsgError, Position, Prediction, PredictionError, Score, Window,
     validate_id,
 };
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GatewayConfig {
     /// Applications outside the pipeline that must be alive (a liveliness token on
@@ -34,14 +35,42 @@ pub struct GatewayConfig {
     pub wait_for: Vec<String>,
 }
 
-impl GatewayConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for GatewayConfig {
+    fn problems(&self) -> Vec<String> {
         self.wait_for
             .iter()
             .filter_map(|id| validate_id("wait_for", id).err().map(|e| e.to_string()))
             .collect()
     }
 
+    fn accepts(&self, _t: &Topic) -> bool {
+        true
+    }
+
+    fn emits(&self, _t: &Topic) -> bool {
+        false
+    }
+
+    fn wait_for(&self) -> &[String] {
+        &self.wait_for
+    }
+
+    /// A gateway exists to put shared-memory links on zenoh.
+    fn forwards_shared_memory(&self) -> bool {
+        true
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for GatewayConfig {
+    const TYPE: &'static str = "gateway";
+    const ROLE: Role = Role::Sink;
+}
+
+impl GatewayConfig {
     pub fn build(&self, _cx: &BuildCx) -> Result<Gateway, BuildError> {
         Ok(Gateway)
     }
@@ -82,5 +111,66 @@ impl Component for Gateway {
         }
         info!(forwarded, "gateway done");
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+    use crate::component::UpstreamDt;
+    use crate::component::harness::{FEEDER, cx, drive_exporting};
+
+    fn position(seq: u64) -> Position {
+        Position {
+            site: "t".into(),
+            vehicle: "v".into(),
+            source: "src".into(),
+            frame: "site-enu".into(),
+            t_ns: seq as i64 * 100_000_000,
+            recv_ns: 1,
+            seq,
+            track: 0,
+            end_of_track: false,
+            x: seq as f64,
+            y: 0.0,
+            z: 1.0,
+        }
+    }
+
+    /// Over the in-memory bus: what an exported input brings reaches the zenoh face in order,
+    /// with its producer's end of stream after it; an input that is not exported is received
+    /// and counted, never forwarded.
+    #[test]
+    fn forwards_exported_inputs_with_their_end_of_stream() {
+        let inputs = [Topic::Position, Topic::Window];
+        let cx = cx(Path::new("."), "gateway", &inputs, None, UpstreamDt::None);
+        let gw = GatewayConfig::default().build(&cx).expect("build");
+        let positions: Vec<(String, AnyMessage)> = (0..5)
+            .map(|s| ("v".to_string(), AnyMessage::Position(position(s))))
+            .collect();
+        let fed = [(Topic::Position, positions), (Topic::Window, Vec::new())];
+        let (d, faced) = drive_exporting(Box::new(gw), "t", &fed, &[true, false]).unwrap();
+        d.assert_ran();
+        let seqs: Vec<u64> = faced
+            .data
+            .iter()
+            .map(|(t, v, m)| match m {
+                AnyMessage::Position(p) if *t == Topic::Position && v == "v" => p.seq,
+                other => panic!("forwarded {other:?} on {t}"),
+            })
+            .collect();
+        assert_eq!(seqs, [0, 1, 2, 3, 4]);
+        assert_eq!(faced.ended, [(Topic::Position, FEEDER.to_string())]);
+        assert_eq!((d.counters.received, d.counters.sent), (5, 5));
+    }
+
+    #[test]
+    fn an_application_id_that_is_no_id_is_refused() {
+        let cfg: GatewayConfig = toml::from_str(r#"wait_for = ["ok", "a/b"]"#).unwrap();
+        let p = cfg.problems();
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert!(p[0].contains("a/b"), "{p:?}");
     }
 }

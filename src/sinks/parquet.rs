@@ -25,6 +25,7 @@ use tracing::{debug, info};
 
 use crate::bus::Payload;
 use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::msg::{
     Accuracy, Alert, Data, Position, Prediction, PredictionError, Score, Window,
@@ -71,8 +72,8 @@ fn default_flush_every() -> f64 {
     1.0
 }
 
-impl ParquetConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for ParquetConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
         if self.max_rows == 0 {
             out.push("max_rows must be >= 1".into());
@@ -98,6 +99,25 @@ impl ParquetConfig {
         out
     }
 
+    fn accepts(&self, _t: &Topic) -> bool {
+        true
+    }
+
+    fn emits(&self, _t: &Topic) -> bool {
+        false
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for ParquetConfig {
+    const TYPE: &'static str = "parquet";
+    const ROLE: Role = Role::Sink;
+}
+
+impl ParquetConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<ParquetSink, BuildError> {
         let dir = cx.resolve(&self.dir);
         writable(&dir)?;

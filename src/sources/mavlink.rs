@@ -33,6 +33,8 @@ use serde::Deserialize;
 use tracing::{info, warn};
 
 use super::admission::{Admission, AdmissionConfig};
+use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
 use crate::core::geodesy::Origin;
 use crate::core::msg::{Point, Position, now_ns, validate_id};
@@ -134,8 +136,8 @@ impl Link {
     }
 }
 
-impl MavlinkConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for MavlinkConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = self.admission.problems();
         if self.tlog.is_none()
             && let Err(e) = Link::parse(&self.url)
@@ -178,6 +180,25 @@ impl MavlinkConfig {
         out
     }
 
+    fn accepts(&self, _t: &Topic) -> bool {
+        false
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        *t == Topic::Position
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for MavlinkConfig {
+    const TYPE: &'static str = "mavlink";
+    const ROLE: Role = Role::Source;
+}
+
+impl MavlinkConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<MavlinkSource, BuildError> {
         let tlog = match &self.tlog {
             None => None,
@@ -193,15 +214,14 @@ impl MavlinkConfig {
         };
         let link = match tlog {
             Some(_) => None,
-            None => Some(Link::parse(&self.url).map_err(|why| BuildError::File {
-                path: PathBuf::from(&self.url),
-                why,
-            })?),
+            None => {
+                Some(Link::parse(&self.url).map_err(|why| BuildError::Config { key: "url", why })?)
+            }
         };
         let mut vehicles = BTreeMap::new();
         for (k, v) in &self.vehicles {
-            let id = parse_identity(k).map_err(|why| BuildError::File {
-                path: cx.base_dir.to_path_buf(),
+            let id = parse_identity(k).map_err(|why| BuildError::Config {
+                key: "vehicles",
                 why,
             })?;
             vehicles.insert(id, v.clone());
@@ -507,7 +527,7 @@ impl Component for MavlinkSource {
                 udp_loop(&mut st, io, &sock, None, idle)
             }
             Some(Link::UdpOut(addr)) => {
-                let sock = bind_udp("0.0.0.0:0".parse().map_err(net_err)?)?;
+                let sock = bind_udp(SocketAddr::from(([0, 0, 0, 0], 0)))?;
                 info!(remote = %addr, "sending heartbeats to, and reading MAVLink from (UDP)");
                 udp_loop(&mut st, io, &sock, Some(*addr), idle)
             }
@@ -526,16 +546,21 @@ fn idle_over(idle: Option<Duration>, last_frame: Option<Instant>) -> bool {
     over
 }
 
-fn net_err(e: impl std::fmt::Display) -> ComponentError {
-    ComponentError::File {
-        path: PathBuf::from("mavlink"),
-        why: e.to_string(),
+fn net_err(
+    what: &'static str,
+    addr: impl std::fmt::Display,
+) -> impl FnOnce(std::io::Error) -> ComponentError {
+    move |source| ComponentError::Net {
+        what,
+        addr: addr.to_string(),
+        source,
     }
 }
 
 fn bind_udp(addr: SocketAddr) -> Result<UdpSocket, ComponentError> {
-    let sock = UdpSocket::bind(addr).map_err(|e| net_err(format!("bind {addr}: {e}")))?;
-    sock.set_read_timeout(Some(POLL)).map_err(net_err)?;
+    let sock = UdpSocket::bind(addr).map_err(net_err("bind udp", addr))?;
+    sock.set_read_timeout(Some(POLL))
+        .map_err(net_err("set a read timeout on", addr))?;
     Ok(sock)
 }
 
@@ -631,7 +656,9 @@ fn tcp_loop(
             }
         };
         info!(%addr, "connected (MAVLink over TCP)");
-        stream.set_read_timeout(Some(POLL)).map_err(net_err)?;
+        stream
+            .set_read_timeout(Some(POLL))
+            .map_err(net_err("set a read timeout on", addr))?;
         let mut parser = StreamParser::default();
         let from = addr.to_string();
         while !io.stop_requested() {

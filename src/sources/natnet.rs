@@ -13,13 +13,14 @@
 
 use std::collections::BTreeMap;
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 use tracing::info;
 
 use super::admission::{Admission, AdmissionConfig};
+use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
 use crate::core::msg::{Point, Position, now_ns, validate_id};
 
@@ -110,8 +111,8 @@ fn parse_version(v: &str) -> Result<natnet::Version, String> {
     Ok(version)
 }
 
-impl NatnetConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for NatnetConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = self.admission.problems();
         if let Err(e) = parse_version(&self.version) {
             out.push(e);
@@ -135,18 +136,35 @@ impl NatnetConfig {
         out
     }
 
+    fn accepts(&self, _t: &Topic) -> bool {
+        false
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        *t == Topic::Position
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for NatnetConfig {
+    const TYPE: &'static str = "natnet";
+    const ROLE: Role = Role::Source;
+}
+
+impl NatnetConfig {
     pub fn build(&self, _cx: &BuildCx) -> Result<NatnetSource, BuildError> {
-        let invalid = |why: String| BuildError::File {
-            path: PathBuf::from("natnet"),
-            why,
-        };
-        let version = parse_version(&self.version).map_err(invalid)?;
-        let decoder = natnet::Decoder::new(version).map_err(|e| invalid(e.to_string()))?;
+        let invalid = |key: &'static str| move |why: String| BuildError::Config { key, why };
+        let version = parse_version(&self.version).map_err(invalid("version"))?;
+        let decoder =
+            natnet::Decoder::new(version).map_err(|e| invalid("version")(e.to_string()))?;
         let mut bodies = BTreeMap::new();
         for (k, v) in &self.bodies {
             let id: i32 = k
                 .parse()
-                .map_err(|_| invalid(format!("bodies: {k:?} is not a rigid body id")))?;
+                .map_err(|_| invalid("bodies")(format!("{k:?} is not a rigid body id")))?;
             bodies.insert(id, v.clone());
         }
         Ok(NatnetSource {
@@ -260,17 +278,20 @@ impl NatnetSource {
 
 impl Component for NatnetSource {
     fn run(self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
-        let net = |e: std::io::Error| ComponentError::File {
-            path: PathBuf::from(format!("natnet {}", self.cfg.listen)),
-            why: e.to_string(),
+        let listen = self.cfg.listen;
+        let net = |what: &'static str, addr: String| {
+            move |source: std::io::Error| ComponentError::Net { what, addr, source }
         };
-        let sock = UdpSocket::bind(self.cfg.listen).map_err(net)?;
+        let sock = UdpSocket::bind(listen).map_err(net("bind udp", listen.to_string()))?;
         if let Some(group) = self.cfg.multicast {
             sock.join_multicast_v4(&group, &self.cfg.interface)
-                .map_err(net)?;
+                .map_err(net(
+                    "join multicast group",
+                    format!("{group} on {}", self.cfg.interface),
+                ))?;
         }
         sock.set_read_timeout(Some(Duration::from_millis(100)))
-            .map_err(net)?;
+            .map_err(net("set a read timeout on", listen.to_string()))?;
         info!(listen = %self.cfg.listen, multicast = ?self.cfg.multicast, "listening for NatNet");
         let idle =
             (self.cfg.idle_timeout > 0.0).then(|| Duration::from_secs_f64(self.cfg.idle_timeout));

@@ -15,6 +15,8 @@ use std::time::{Duration, Instant};
 use serde::Deserialize;
 use tracing::info;
 
+use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
 use crate::core::msg::{Position, now_ns};
 use crate::core::resample::secs_to_ns;
@@ -43,8 +45,8 @@ pub fn default_frame() -> String {
     "site-enu".to_string()
 }
 
-impl ReplayConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for ReplayConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
         if !(self.speed >= 0.0 && self.speed.is_finite()) {
             out.push(format!(
@@ -55,6 +57,25 @@ impl ReplayConfig {
         out
     }
 
+    fn accepts(&self, _t: &Topic) -> bool {
+        false
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        *t == Topic::Position
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for ReplayConfig {
+    const TYPE: &'static str = "replay";
+    const ROLE: Role = Role::Source;
+}
+
+impl ReplayConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<Replay, BuildError> {
         let path = cx.resolve(&self.path);
         let flights = read_flights(&path, &self.flights)?;

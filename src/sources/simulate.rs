@@ -10,6 +10,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 use std::time::{Duration, Instant};
 
+use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
 use crate::core::msg::{Position, now_ns};
 use crate::core::resample::secs_to_ns;
@@ -48,8 +50,8 @@ fn default_tick() -> f64 {
     1.0
 }
 
-impl SimulateConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for SimulateConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
         if self.vehicles == 0 {
             out.push("vehicles must be >= 1".into());
@@ -63,6 +65,25 @@ impl SimulateConfig {
         out
     }
 
+    fn accepts(&self, _t: &Topic) -> bool {
+        false
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        *t == Topic::Position
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for SimulateConfig {
+    const TYPE: &'static str = "simulate";
+    const ROLE: Role = Role::Source;
+}
+
+impl SimulateConfig {
     pub fn build(&self, _cx: &BuildCx) -> Result<Simulate, BuildError> {
         Ok(Simulate { cfg: self.clone() })
     }

@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 use serde::Deserialize;
 
 use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::msg::{Accuracy, HORIZON, Outcome, PredictionError, now_ns};
 
@@ -34,8 +35,8 @@ fn default_recent() -> f64 {
     600.0
 }
 
-impl AccuracyConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for AccuracyConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
         if !(self.every > 0.0 && self.every.is_finite()) {
             out.push(format!("every = {} must be > 0", self.every));
@@ -46,6 +47,29 @@ impl AccuracyConfig {
         out
     }
 
+    fn accepts(&self, t: &Topic) -> bool {
+        matches!(t, Topic::Error { .. })
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        *t == Topic::Accuracy
+    }
+
+    fn joins(&self) -> bool {
+        true
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for AccuracyConfig {
+    const TYPE: &'static str = "accuracy";
+    const ROLE: Role = Role::Stage;
+}
+
+impl AccuracyConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<AccuracyStage, BuildError> {
         if cx.inputs.is_empty() || !cx.inputs.iter().all(|t| matches!(t, Topic::Error { .. })) {
             return Err(BuildError::Inputs {
@@ -259,5 +283,91 @@ mod tests {
         merged.merge(&s);
         assert_eq!(merged.predictions, 8);
         assert_eq!(merged.errors[0], 2.0 * s.errors[0]);
+    }
+
+    /// Over the in-memory bus: two models' judgements on two inputs, and at the end of input
+    /// one `since_start` and one `recent` figure per model, keyed by model, each the mean of
+    /// that model's evaluated judgements; `every` longer than the run: only the final figures.
+    #[test]
+    fn publishes_each_models_figures_at_the_end_of_input() {
+        use std::path::Path;
+
+        use crate::component::UpstreamDt;
+        use crate::component::harness::{cx, drive};
+        use crate::core::msg::AnyMessage;
+
+        let inputs = [
+            Topic::Error { model: "cv".into() },
+            Topic::Error {
+                model: "gan".into(),
+            },
+        ];
+        let cx = cx(
+            Path::new("."),
+            "accuracy",
+            &inputs,
+            Some(&Topic::Accuracy),
+            UpstreamDt::None,
+        );
+        let cfg: AccuracyConfig = toml::from_str("every = 3600.0").unwrap();
+        let stage = cfg.build(&cx).expect("build");
+        let of = |model: &str, judged: Vec<PredictionError>| {
+            judged
+                .into_iter()
+                .map(|mut e| {
+                    e.model = model.to_string();
+                    ("v".to_string(), AnyMessage::PredictionError(e))
+                })
+                .collect::<Vec<_>>()
+        };
+        let fed = [
+            (
+                inputs[0].clone(),
+                of(
+                    "cv",
+                    vec![
+                        judged(Outcome::Evaluated, 1.0),
+                        judged(Outcome::Evaluated, 3.0),
+                    ],
+                ),
+            ),
+            (
+                inputs[1].clone(),
+                of(
+                    "gan",
+                    vec![
+                        judged(Outcome::Evaluated, 0.5),
+                        judged(Outcome::Orphan, 0.0),
+                    ],
+                ),
+            ),
+        ];
+        let d = drive(Box::new(stage), "s", &fed, Some(&Topic::Accuracy), 4).unwrap();
+        d.assert_ran();
+        let keys: Vec<&str> = d.output.iter().map(|(k, _)| k.as_str()).collect();
+        assert_eq!(keys, ["cv", "cv", "gan", "gan"]);
+        let figs = d.messages::<Accuracy>();
+        let spans: Vec<(&str, &str, u64, u64, Option<f64>)> = figs
+            .iter()
+            .map(|f| {
+                (
+                    f.model.as_str(),
+                    f.span.as_str(),
+                    f.predictions,
+                    f.evaluated,
+                    f.ade,
+                )
+            })
+            .collect();
+        assert_eq!(
+            spans,
+            [
+                ("cv", "since_start", 2, 2, Some(11.0)),
+                ("cv", "recent", 2, 2, Some(11.0)),
+                ("gan", "since_start", 2, 1, Some(2.75)),
+                ("gan", "recent", 2, 1, Some(2.75)),
+            ]
+        );
+        assert_eq!((d.counters.received, d.counters.sent), (4, 4));
     }
 }

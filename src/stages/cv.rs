@@ -4,6 +4,8 @@
 
 use serde::Deserialize;
 
+use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
 use crate::core::msg::{HORIZON, Prediction, Window, now_ns};
 use crate::predict::cv::predict;
@@ -30,8 +32,8 @@ impl Default for CvConfig {
     }
 }
 
-impl CvConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for CvConfig {
+    fn problems(&self) -> Vec<String> {
         if (1..HORIZON).contains(&self.history) {
             Vec::new()
         } else {
@@ -39,6 +41,25 @@ impl CvConfig {
         }
     }
 
+    fn accepts(&self, t: &Topic) -> bool {
+        *t == Topic::Window
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        matches!(t, Topic::Prediction { .. })
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for CvConfig {
+    const TYPE: &'static str = "cv";
+    const ROLE: Role = Role::Stage;
+}
+
+impl CvConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<CvStage, BuildError> {
         let model = crate::stages::prediction::prediction_model(cx)?;
         Ok(CvStage {

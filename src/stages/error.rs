@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use serde::Deserialize;
 
 use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::future::{Future, TrackTruth, errors};
 use crate::core::msg::{
@@ -48,8 +49,8 @@ fn default_max_pending() -> usize {
     4096
 }
 
-impl ErrorConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for ErrorConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
         if !(self.linger >= 0.0 && self.linger.is_finite()) {
             out.push(format!("linger = {} must be >= 0", self.linger));
@@ -60,6 +61,32 @@ impl ErrorConfig {
         out
     }
 
+    fn accepts(&self, t: &Topic) -> bool {
+        matches!(
+            t,
+            Topic::Position | Topic::Window | Topic::Prediction { .. }
+        )
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        matches!(t, Topic::Error { .. })
+    }
+
+    fn joins(&self) -> bool {
+        true
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for ErrorConfig {
+    const TYPE: &'static str = "error";
+    const ROLE: Role = Role::Stage;
+}
+
+impl ErrorConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<ErrorStage, BuildError> {
         let want = "position, window and one prediction/<model>";
         let predictions = cx

@@ -12,6 +12,8 @@ use std::path::PathBuf;
 use serde::Deserialize;
 use tracing::info;
 
+use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BatchTimer, BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::msg::{Prediction, Window, now_ns};
 use crate::core::sampling::Design;
@@ -55,8 +57,8 @@ fn default_threads() -> usize {
     1
 }
 
-impl GanConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for GanConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
         if self.samples == 0 {
             out.push("samples must be >= 1".into());
@@ -70,6 +72,29 @@ impl GanConfig {
         out
     }
 
+    fn accepts(&self, t: &Topic) -> bool {
+        *t == Topic::Window
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        matches!(t, Topic::Prediction { .. })
+    }
+
+    fn samples(&self) -> Option<usize> {
+        Some(self.samples)
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for GanConfig {
+    const TYPE: &'static str = "gan";
+    const ROLE: Role = Role::Stage;
+}
+
+impl GanConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<GanStage, BuildError> {
         let model_name = prediction_model(cx)?;
         let dir = cx.resolve(&self.model);

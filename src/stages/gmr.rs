@@ -14,6 +14,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 use tracing::info;
 
+use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
 use crate::core::msg::{Prediction, Window, now_ns};
 use crate::predict::gmr::model::GmrModel;
@@ -39,11 +41,30 @@ fn yes() -> bool {
     true
 }
 
-impl GmrConfig {
-    pub fn problems(&self) -> Vec<String> {
-        Vec::new()
+impl Spec for GmrConfig {
+    fn accepts(&self, t: &Topic) -> bool {
+        *t == Topic::Window
     }
 
+    fn emits(&self, t: &Topic) -> bool {
+        matches!(t, Topic::Prediction { .. })
+    }
+
+    fn samples(&self) -> Option<usize> {
+        Some(self.samples)
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for GmrConfig {
+    const TYPE: &'static str = "gmr";
+    const ROLE: Role = Role::Stage;
+}
+
+impl GmrConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<GmrStage, BuildError> {
         let model_name = prediction_model(cx)?;
         let path = cx.resolve(&self.model);

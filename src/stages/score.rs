@@ -16,6 +16,7 @@ use serde::Deserialize;
 use tracing::info;
 
 use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BatchTimer, BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::future::holds_future_of;
 use crate::core::msg::{HORIZON, Point, Prediction, Score, Window, now_ns};
@@ -57,8 +58,8 @@ fn yes() -> bool {
     true
 }
 
-impl ScoreConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for ScoreConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
         if self.max_batch == 0 || self.max_windows == 0 || self.max_pending == 0 {
             out.push("max_batch, max_windows and max_pending must be >= 1".into());
@@ -66,6 +67,29 @@ impl ScoreConfig {
         out
     }
 
+    fn accepts(&self, t: &Topic) -> bool {
+        matches!(t, Topic::Window | Topic::Prediction { .. })
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        *t == Topic::Score
+    }
+
+    fn joins(&self) -> bool {
+        true
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for ScoreConfig {
+    const TYPE: &'static str = "score";
+    const ROLE: Role = Role::Stage;
+}
+
+impl ScoreConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<ScoreStage, BuildError> {
         if cx.inputs.first() != Some(&Topic::Window) {
             return Err(BuildError::FirstInput {

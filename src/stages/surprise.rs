@@ -19,6 +19,7 @@ use serde::Deserialize;
 use tracing::info;
 
 use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BatchTimer, BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::future::holds_future_of;
 use crate::core::msg::{Alert, HORIZON, Point, Prediction, Window, now_ns};
@@ -64,8 +65,8 @@ fn default_max_pending() -> usize {
     65_536
 }
 
-impl SurpriseConfig {
-    pub fn problems(&self) -> Vec<String> {
+impl Spec for SurpriseConfig {
+    fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
         if !(self.alpha > 0.0 && self.alpha < 1.0) {
             out.push(format!("alpha = {} must be in (0, 1)", self.alpha));
@@ -76,6 +77,29 @@ impl SurpriseConfig {
         out
     }
 
+    fn accepts(&self, t: &Topic) -> bool {
+        matches!(t, Topic::Window | Topic::Prediction { .. })
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        *t == Topic::Alert
+    }
+
+    fn joins(&self) -> bool {
+        true
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for SurpriseConfig {
+    const TYPE: &'static str = "surprise";
+    const ROLE: Role = Role::Stage;
+}
+
+impl SurpriseConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<SurpriseStage, BuildError> {
         let ok = cx.inputs.len() == 2
             && cx.inputs[0] == Topic::Window

@@ -12,10 +12,39 @@ use std::time::Instant;
 
 use tracing::info;
 
+use crate::bus::Topic;
+use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
 use crate::core::msg::Position;
 pub use crate::predict::windower::WindowConfig;
 use crate::predict::windower::Windower;
+
+impl Spec for WindowConfig {
+    fn problems(&self) -> Vec<String> {
+        WindowConfig::problems(self)
+    }
+
+    fn accepts(&self, t: &Topic) -> bool {
+        *t == Topic::Position
+    }
+
+    fn emits(&self, t: &Topic) -> bool {
+        *t == Topic::Window
+    }
+
+    fn output_dt(&self) -> Option<f64> {
+        Some(self.dt)
+    }
+
+    fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
+        Ok(Box::new(self.build(cx)?))
+    }
+}
+
+impl Declare for WindowConfig {
+    const TYPE: &'static str = "window";
+    const ROLE: Role = Role::Stage;
+}
 
 impl WindowConfig {
     pub fn build(&self, _cx: &BuildCx) -> Result<WindowStage, BuildError> {

@@ -507,3 +507,78 @@ dir = "out"
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// One error of each kind, as the user's terminal shows it, naming what was asked and why it
+/// failed: a pipeline problem at its place, a component that cannot build, a bus that cannot
+/// open, and a component whose socket is taken.
+#[test]
+fn each_kind_of_error_reaches_the_terminal_naming_what_and_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |text: String, verb: &str| {
+        let file = dir.path().join(format!("{verb}-{}.toml", text.len()));
+        std::fs::write(&file, text).unwrap();
+        let out = Command::new(bin())
+            .arg(verb)
+            .arg(&file)
+            .env("TOUCHDOWN_LOG", "error")
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{verb} {} succeeded", file.display());
+        (file, String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let out = dir.path().join("never");
+    let log = root().join("data/demo/flights.parquet");
+    let base = pipeline_text(&log, &out);
+
+    // A pipeline problem, at its file:line:col: an input listed twice.
+    let twice = base.replace(
+        r#"inputs = ["position", "window"]"#,
+        r#"inputs = ["position", "window", "position"]"#,
+    );
+    let (file, err) = run(twice, "check");
+    let line = base.lines().position(|l| l == "[[sinks]]").unwrap() + 1;
+    let want = format!(
+        "{}:{line}:1: sinks \"parquet\": input position is listed twice",
+        file.display()
+    );
+    assert!(err.contains(&want), "missing {want:?} in:\n{err}");
+
+    // A component that cannot build: the file it could not read, and the system's reason.
+    let missing = base.replace(&log.display().to_string(), "/no/such/flights.csv");
+    let (_, err) = run(missing, "run");
+    assert!(
+        err.contains("/no/such/flights.csv") && err.contains("No such file"),
+        "{err}"
+    );
+
+    // A bus that cannot open: the endpoint asked for, and zenoh's reason.
+    let port = free_port();
+    let taken = std::net::TcpListener::bind(("127.0.0.1", port)).unwrap();
+    let bus = base.replace(
+        "listen = []",
+        &format!("listen = [\"tcp/127.0.0.1:{port}\"]"),
+    );
+    let (_, err) = run(bus, "run");
+    assert!(
+        err.contains("cannot open zenoh session") && err.contains(&port.to_string()),
+        "{err}"
+    );
+    drop(taken);
+
+    // A socket taken: what was asked of which address, and the system's answer.
+    let udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let addr = udp.local_addr().unwrap();
+    let mavlink = base.replace(
+        &format!(
+            "type = \"replay\"\noutput = \"position\"\npath = \"{}\"\nspeed = 0",
+            log.display()
+        ),
+        &format!("type = \"mavlink\"\noutput = \"position\"\nurl = \"udpin:{addr}\""),
+    );
+    assert!(mavlink.contains("mavlink"), "{mavlink}");
+    let (_, err) = run(mavlink, "run");
+    assert!(
+        err.contains(&format!("cannot bind udp {addr}: ")) && err.contains("in use"),
+        "{err}"
+    );
+}

@@ -15,6 +15,21 @@ pub fn bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_touchdown"))
 }
 
+/// The shell block after `<!-- doc-test: NAME -->` in `doc` (README.md or docs/…, from the
+/// checkout's root), which a test runs as written (`doc_blocks` checks every block is run,
+/// or says why not).
+pub fn doc_block(doc: &str, name: &str) -> String {
+    let text = std::fs::read_to_string(root().join(doc)).unwrap();
+    let marker = format!("<!-- doc-test: {name} -->");
+    let at = text
+        .find(&marker)
+        .unwrap_or_else(|| panic!("{doc} has no {marker}"));
+    let rest = &text[at + marker.len()..];
+    let start = rest.find("```sh\n").expect("a sh block after the marker") + 6;
+    let end = rest[start..].find("```").expect("the block's end");
+    rest[start..start + end].to_string()
+}
+
 /// The Python with the test peers installed (by ./ops/test). Never skips: a missing peer fails.
 pub fn python() -> PathBuf {
     let p = std::env::var_os("TOUCHDOWN_PYTHON")
@@ -175,20 +190,5 @@ impl Netns {
 impl Drop for Netns {
     fn drop(&mut self) {
         let _ = ip(&["netns", "del", &self.0]);
-    }
-}
-
-/// Namespaces need root: with `CI=true` (CI runs as root) failing to make them fails the test;
-/// elsewhere the test says why and is skipped (`None`).
-pub fn netns_or_skip<T>(made: Result<T, String>) -> Option<T> {
-    match made {
-        Ok(t) => Some(t),
-        Err(why) if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("CI=true but no network namespace: {why}")
-        }
-        Err(why) => {
-            println!("skipped: cannot make a network namespace here ({why}); CI runs it as root");
-            None
-        }
     }
 }

@@ -4,11 +4,11 @@ use crate::common;
 
 use std::collections::{BTreeMap, HashMap};
 
+use touchdown::analysis::report::compute;
 use touchdown::core::msg::{HORIZON, Position, Prediction, Window};
 use touchdown::core::resample::secs_to_ns;
 use touchdown::formats::flight_log::read_flights;
 use touchdown::formats::message_tables::read_table;
-use touchdown::offline::report::compute;
 
 /// Truth at time `g` from the raw flight, written independently of the resampler: linear
 /// interpolation between the samples around `g`, none across a gap longer than `max_gap`.
@@ -251,7 +251,7 @@ fn every_shipped_pipeline_file_checks() {
 /// report reads none of them).
 #[test]
 fn the_demo_over_the_in_memory_bus_reports_what_it_does_over_zenoh() {
-    use touchdown::offline::report::render::{Format, render};
+    use touchdown::analysis::report::render::{Format, render};
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let over_zenoh = common::demo(a.path(), &[]);
     touchdown::runtime::run(&over_zenoh, None).unwrap();

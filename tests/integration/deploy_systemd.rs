@@ -9,14 +9,11 @@ use crate::common::{bin, root};
 
 #[test]
 fn systemd_units_verify() {
-    let Ok(probe) = Command::new("systemd-analyze").arg("--version").output() else {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "systemd-analyze is missing in CI (.ci/run installs systemd)"
-        );
-        eprintln!("systemd-analyze not installed here: units not verified");
-        return;
-    };
+    // ./ops/test installs Debian's systemd when it is missing: no silent skip here.
+    let probe = Command::new("systemd-analyze")
+        .arg("--version")
+        .output()
+        .unwrap_or_else(|e| panic!("systemd-analyze cannot run ({e}): install Debian's systemd"));
     assert!(probe.status.success());
     let dir = tempfile::tempdir().unwrap();
     let units = [

@@ -3,8 +3,8 @@
 //! mutual TLS with a password), the eclipse-zenoh Python client as an application and as every
 //! kind of intruder, and the Parquet files read back.
 //!
-//! The README's commands run exactly as written (`<!-- readme-test: NAME -->` before each
-//! block), in a copy of the files they need, with `touchdown` on the PATH and `ROUTER=127.0.0.1`.
+//! The commands of docs/deployment.md run exactly as written (`<!-- doc-test: NAME -->` before
+//! each block), in a copy of the files they need, with `touchdown` on the PATH and `ROUTER=127.0.0.1`.
 
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -15,17 +15,9 @@ use crate::common::{Guard, bin, free_port, python, root, wait_until};
 
 const RUN: Duration = Duration::from_secs(240);
 
-/// The shell block after `<!-- readme-test: NAME -->` in the README.
-fn readme_block(name: &str) -> String {
-    let text = std::fs::read_to_string(root().join("README.md")).unwrap();
-    let marker = format!("<!-- readme-test: {name} -->");
-    let at = text
-        .find(&marker)
-        .unwrap_or_else(|| panic!("README has no {marker}"));
-    let rest = &text[at + marker.len()..];
-    let start = rest.find("```sh\n").expect("a sh block after the marker") + 6;
-    let end = rest[start..].find("```").expect("the block's end");
-    rest[start..start + end].to_string()
+/// The shell block after `<!-- doc-test: NAME -->` in docs/deployment.md.
+fn deployment_block(name: &str) -> String {
+    crate::common::doc_block("docs/deployment.md", name)
 }
 
 /// A site directory with what the README's commands read: the pipelines, the router files
@@ -159,13 +151,13 @@ fn readme_deployment_runs_as_written() {
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).unwrap();
 
-    let st = terminal(dir, &readme_block("certs"), &logs.join("certs.log"))
+    let st = terminal(dir, &deployment_block("certs"), &logs.join("certs.log"))
         .status()
         .unwrap();
     assert!(st.success(), "{}", tail(&logs.join("certs.log")));
     let router = Group::spawn(&mut terminal(
         dir,
-        &readme_block("router"),
+        &deployment_block("router"),
         &logs.join("router.log"),
     ));
     wait_until("the router's listeners", RUN, || {
@@ -175,7 +167,10 @@ fn readme_deployment_runs_as_written() {
         .into_iter()
         .map(|h| {
             let log = logs.join(format!("{h}.log"));
-            (h, Guard::spawn(&mut terminal(dir, &readme_block(h), &log)))
+            (
+                h,
+                Guard::spawn(&mut terminal(dir, &deployment_block(h), &log)),
+            )
         })
         .collect();
     for (h, g) in &mut hosts {
@@ -188,7 +183,7 @@ fn readme_deployment_runs_as_written() {
     }
     drop(router);
     let report = Command::new("bash")
-        .args(["-euo", "pipefail", "-c", &readme_block("report")])
+        .args(["-euo", "pipefail", "-c", &deployment_block("report")])
         .current_dir(dir)
         .env(
             "PATH",
@@ -222,7 +217,7 @@ fn readme_stages_through_a_router_run_as_written() {
     let dir = tmp.path();
     site_copy(dir);
     let log = dir.join("stages.log");
-    let mut g = Group::spawn(&mut terminal(dir, &readme_block("stages"), &log));
+    let mut g = Group::spawn(&mut terminal(dir, &deployment_block("stages"), &log));
     let st = g.guard.wait_or(RUN, "the README's stages block");
     assert!(st.success(), "{st}\n{}", tail(&log));
     let text = std::fs::read_to_string(&log).unwrap();

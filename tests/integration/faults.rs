@@ -6,8 +6,7 @@
 //! The pipeline recovers by itself, and what was lost is exactly what `touchdown report`
 //! counts by sequence number.
 //!
-//! Needs root and `ip`. With `CI=true` it fails when namespaces cannot be made; elsewhere it
-//! prints why and returns.
+//! Needs root and `ip`: ignored by default with that reason; `./ops/test` runs it when root.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -17,7 +16,7 @@ use std::time::{Duration, Instant};
 use touchdown::core::msg::{Position, Prediction, Window, now_ns};
 use touchdown::formats::message_tables::read_table;
 
-use crate::common::{Guard, Netns, bin, files_under, ip, netns_or_skip, root, wait_until};
+use crate::common::{Guard, Netns, bin, files_under, ip, root, wait_until};
 
 const RUN: Duration = Duration::from_secs(240);
 const ROUTER_TO_SOURCES: &str = "10.201.1.1";
@@ -214,10 +213,9 @@ fn first_after(stamps: &[i64], t: i64) -> Option<f64> {
 }
 
 #[test]
+#[ignore = "needs root: network namespaces (./ops/test runs it when root)"]
 fn the_pipeline_recovers_from_a_killed_stage_a_cut_link_and_a_restarted_router() {
-    let Some(net) = netns_or_skip(Net::make()) else {
-        return;
-    };
+    let net = Net::make().unwrap_or_else(|why| panic!("cannot make a network namespace: {why}"));
     let tmp = tempfile::tempdir().unwrap();
     let site = Site {
         dir: tmp.path().to_path_buf(),

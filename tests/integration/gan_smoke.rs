@@ -156,7 +156,7 @@ fn a_briefly_trained_gan_loads_in_rust_matches_pytorch_and_runs_as_a_stage() {
     )
     .unwrap();
     let ge =
-        touchdown::offline::eval::evaluate_gan(&trajs[..40], &mut g, 20, 0, Default::default())
+        touchdown::analysis::eval::evaluate_gan(&trajs[..40], &mut g, 20, 0, Default::default())
             .unwrap();
     assert_eq!(ge.columns.len(), 4);
     assert_eq!(ge.coverage90.len(), HORIZON);

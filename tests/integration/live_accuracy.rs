@@ -5,9 +5,9 @@
 
 use std::collections::BTreeMap;
 
+use touchdown::analysis::report::compute;
 use touchdown::core::msg::{Accuracy, HORIZON, Outcome, Prediction, PredictionError};
 use touchdown::formats::message_tables::read_table;
-use touchdown::offline::report::compute;
 
 use crate::common;
 

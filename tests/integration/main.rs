@@ -9,6 +9,7 @@ mod common;
 mod demo_pipeline;
 mod deploy_systemd;
 mod deploy_vertiport;
+mod doc_blocks;
 mod faults;
 mod gan_smoke;
 mod gmr_models;

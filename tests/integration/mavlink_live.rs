@@ -489,7 +489,7 @@ fn the_live_demo_runs_end_to_end_and_watch_sees_it() {
         2,
         "both flights touched down"
     );
-    let report = touchdown::offline::report::compute(&out, 0).unwrap();
+    let report = touchdown::analysis::report::compute(&out, 0).unwrap();
     for m in ["cv", "gmr", "gan"] {
         let e = report
             .models
@@ -505,19 +505,22 @@ fn the_live_demo_runs_end_to_end_and_watch_sees_it() {
 /// while it runs, then stopped), and the report once the run has ended by itself.
 #[test]
 fn the_readme_live_demo_commands_run_as_written() {
-    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
-    let commands = [
-        "touchdown run pipelines/mavlink.toml",
-        "touchdown mavsim data/demo/flights.parquet --to 127.0.0.1:14550",
-        "touchdown watch pipelines/mavlink.toml",
-        "touchdown report out/live",
-    ];
-    for c in commands {
-        assert!(
-            readme.lines().any(|l| l.starts_with(c)),
-            "README no longer shows {c:?}"
-        );
-    }
+    let block = crate::common::doc_block("README.md", "live");
+    let commands: Vec<&str> = block
+        .lines()
+        .map(|l| l.split(" #").next().unwrap_or(l).trim())
+        .filter(|l| !l.is_empty())
+        .collect();
+    assert_eq!(
+        commands,
+        [
+            "touchdown run pipelines/mavlink.toml",
+            "touchdown mavsim data/demo/flights.parquet --to 127.0.0.1:14550",
+            "touchdown watch pipelines/mavlink.toml",
+            "touchdown report out/live",
+        ],
+        "the README's live block changed: this test runs each of its lines in order"
+    );
     let args =
         |c: &str| -> Vec<String> { c.split_whitespace().skip(1).map(String::from).collect() };
     let _ = std::fs::remove_dir_all(root().join("out/live"));

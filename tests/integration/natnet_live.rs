@@ -5,7 +5,7 @@
 //! without touching the host). `pipelines/natnet.toml` runs end to end both times.
 
 use crate::common;
-use crate::common::{Netns, ip, netns_or_skip};
+use crate::common::{Netns, ip};
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -128,7 +128,7 @@ fn run_natnet(prefix: &[String], dest: &str, sets: &[String]) {
         assert_eq!((row.x, row.y, row.z), (x, -z, y), "{l} vs {row:?}");
     }
     assert_eq!(rows.len(), 600);
-    let report = touchdown::offline::report::compute(&out, 0).unwrap();
+    let report = touchdown::analysis::report::compute(&out, 0).unwrap();
     for m in ["cv", "gmr", "gan"] {
         let e = report
             .models
@@ -163,10 +163,10 @@ fn multicast_netns() -> Result<Netns, String> {
 }
 
 #[test]
+#[ignore = "needs root: network namespaces (./ops/test runs it when root)"]
 fn natnet_frames_arrive_over_multicast_in_a_network_namespace() {
-    let Some(ns) = netns_or_skip(multicast_netns()) else {
-        return;
-    };
+    let ns =
+        multicast_netns().unwrap_or_else(|why| panic!("cannot make a network namespace: {why}"));
     let prefix: Vec<String> = ["ip", "netns", "exec", &ns.0]
         .iter()
         .map(|s| s.to_string())

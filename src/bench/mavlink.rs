@@ -18,8 +18,8 @@ use crate::bus::memory::Hub;
 use crate::component::harness::cx;
 use crate::component::{BuildError, Component, Io, UpstreamDt};
 use crate::formats::mavlink_wire::encode;
-use crate::offline::mavsim::{PositionMessage, position_message};
 use crate::sources::mavlink::MavlinkConfig;
+use crate::tools::mavsim::{PositionMessage, position_message};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct MavlinkBenchRow {

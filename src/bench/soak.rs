@@ -22,12 +22,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use zenoh::Wait;
 
+use crate::analysis::report;
+use crate::bench::{ProcessBenchError, percentile};
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{Bus, BusConfig, BusError, Mode};
 use crate::core::msg::{Position, Prediction, Window, now_ns};
 use crate::formats::message_tables::read_table;
-use crate::offline::bench::{ProcessBenchError, percentile};
-use crate::offline::report;
 
 pub struct SoakBench {
     pub exe: PathBuf,
@@ -256,7 +256,7 @@ pub fn run(b: &SoakBench) -> Result<SoakResult, ProcessBenchError> {
         .map_err(|e| BusError::Declare {
             what: "slow application",
             key,
-            why: e.to_string(),
+            source: e,
         })?;
     for c in COMPONENTS {
         live.push(spawn(c)?);
@@ -301,9 +301,7 @@ pub fn run(b: &SoakBench) -> Result<SoakResult, ProcessBenchError> {
     }
     // Stop the source: it ends its stream, and everything drains.
     if let Some(sim) = live.iter().find(|p| p.name == "sim") {
-        let _ = Command::new("kill")
-            .args(["-TERM", &sim.child.id().to_string()])
-            .status();
+        terminate(&sim.child)?;
     }
     let drain_until = Instant::now() + Duration::from_secs(180);
     for p in live.iter_mut().filter(|p| p.name != "router") {
@@ -416,4 +414,16 @@ fn summary_sent(path: &Path) -> Result<u64, ProcessBenchError> {
         .and_then(|a| a.first())
         .and_then(|c| c["counters"]["sent"].as_u64())
         .ok_or_else(|| ProcessBenchError::Run(format!("{}: no sent counter", path.display())))
+}
+
+/// Sends SIGTERM to `child` (its own clean end: a source ends its stream); `std` only kills.
+fn terminate(child: &std::process::Child) -> Result<(), ProcessBenchError> {
+    let pid = libc::pid_t::try_from(child.id())
+        .map_err(|_| ProcessBenchError::Run(format!("pid {} out of range", child.id())))?;
+    // SAFETY: kill(2) takes any pid and signal number; it touches no memory of ours.
+    if unsafe { libc::kill(pid, libc::SIGTERM) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error().into())
+    }
 }

@@ -1,6 +1,6 @@
 //! `touchdown fit surprise` and `touchdown alerts`: the surprise scores' references on normal
 //! training flights, and how often each score alerts on held-out normal flights (false alarms)
-//! and on the same flights perturbed ([`crate::offline::perturb`]): the share of perturbations
+//! and on the same flights perturbed ([`crate::analysis::perturb`]): the share of perturbations
 //! alerted within 1 s, and the delay from the perturbation to the first alert.
 //!
 //! A window's alert can only come once its ten future points have arrived, at `t_last + 10·dt`
@@ -12,14 +12,14 @@ use std::path::Path;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
+use crate::analysis::labelled::timed_trajectories_of;
+use crate::analysis::perturb::{Kind, Perturbation};
 use crate::core::msg::{HORIZON, Point};
 use crate::core::resample::secs_to_ns;
 use crate::core::sampling::Design;
 use crate::core::surprise::{Reference, Tail, energy_ratio};
 use crate::core::trajectory::{Trajectory, split};
 use crate::formats::flight_log::LoggedFlight;
-use crate::offline::labelled::timed_trajectories_of;
-use crate::offline::perturb::{Kind, Perturbation};
 use crate::predict::gan::{Discriminator, Generator, window_noise};
 use crate::predict::onnx::OnnxError;
 use crate::predict::surprise_table::{FORMAT, ScoreKind, SurpriseFile};

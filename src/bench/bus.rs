@@ -18,11 +18,11 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use crate::bench::percentile;
 use crate::bus::iceoryx2::{Iceoryx2Bus, ShmConfig};
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{Bus, BusConfig, BusError, Delivery, Topic, Transport};
 use crate::core::msg::{Outgoing, Prediction, Window, now_ns};
-use crate::offline::bench::percentile;
 
 #[derive(Debug, thiserror::Error)]
 pub enum BusBenchError {
@@ -88,6 +88,8 @@ pub struct BusBench {
     pub exe: PathBuf,
     /// Where the generated pipelines and the stage logs go.
     pub dir: PathBuf,
+    /// `ops/zenoh/make-certs`, which makes the TLS link's test certificates.
+    pub make_certs: PathBuf,
     /// Paced loads: vehicles, each windowing at 10 Hz.
     pub loads: Vec<u32>,
     pub seconds: f64,
@@ -191,18 +193,20 @@ fn router_config(
     Ok(path)
 }
 
-/// The test CA and certificates of `ops/zenoh/make-certs` (run from the current directory,
-/// the checkout), made once in `dir/certs`.
-fn certs(dir: &std::path::Path) -> Result<PathBuf, BusBenchError> {
+/// The test CA and certificates of `make_certs` (`ops/zenoh/make-certs`), made once in
+/// `dir/certs`.
+fn certs(dir: &std::path::Path, make_certs: &std::path::Path) -> Result<PathBuf, BusBenchError> {
     let c = dir.join("certs");
     if !c.join("ca.pem").is_file() {
-        let st = Command::new("ops/zenoh/make-certs")
+        let st = Command::new(make_certs)
             .arg(&c)
             .stdout(Stdio::null())
-            .status()?;
+            .status()
+            .map_err(|e| BusBenchError::Run(format!("cannot run {}: {e}", make_certs.display())))?;
         if !st.success() {
             return Err(BusBenchError::Run(format!(
-                "ops/zenoh/make-certs {} failed (run from the checkout)",
+                "{} {} failed",
+                make_certs.display(),
                 c.display()
             )));
         }
@@ -252,7 +256,7 @@ pub fn run_transport(b: &BusBench, link: Link) -> Result<Vec<BusBenchRow>, BusBe
     };
     let site = format!("bench{}{port}", std::process::id());
     let certs = match link {
-        Link::ZenohRouterTls => Some(certs(&b.dir)?.canonicalize()?),
+        Link::ZenohRouterTls => Some(certs(&b.dir, &b.make_certs)?.canonicalize()?),
         _ => None,
     };
     // Through a router: its own process; the stage and this process are its clients.

@@ -310,7 +310,7 @@ impl Watch {
                 .map_err(|e| BusError::Declare {
                     what: "watch subscriber",
                     key,
-                    why: e.to_string(),
+                    source: e,
                 })
         };
         {

@@ -4,12 +4,12 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::analysis::labelled::{self, Labelled};
 use crate::core::msg::{HORIZON, Point};
 use crate::core::sampling::Design;
 use crate::core::trajectory::{Samples, split};
 use crate::formats::FormatError;
 use crate::formats::window_file::{DataKind, data_kind};
-use crate::offline::labelled::{self, Labelled};
 use crate::predict::gan::{Generator, window_noise_into};
 use crate::predict::onnx::OnnxError;
 use crate::predict::spread::{self, Check, Coverage, Spread, SpreadFile};

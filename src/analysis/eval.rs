@@ -6,13 +6,13 @@
 
 use std::path::Path;
 
+use crate::analysis::report::render::Table;
 use crate::core::msg::{HORIZON, Point};
 use crate::core::stats::{MeanStd, dist};
 use crate::core::trajectory::split;
 use crate::core::trajectory::{Samples, Trajectory, median_of};
 use crate::formats::FormatError;
 use crate::formats::window_file::read_windows;
-use crate::offline::report::render::Table;
 use crate::predict::Predictor;
 
 /// Errors of one model on one file.
@@ -463,7 +463,7 @@ mod process_tests {
             let path = root.join(name).join("val.csv");
             let trajs = read_windows(&path).expect("val file");
             let p = Process::for_path(&path, 3).expect("kind from path");
-            let e = crate::offline::eval::evaluate_process(&trajs, &p, 1000);
+            let e = crate::analysis::eval::evaluate_process(&trajs, &p, 1000);
             for (k, want) in floor.iter().enumerate() {
                 let got = e.columns[0].per_point[k].mean;
                 assert!(
@@ -491,7 +491,7 @@ mod process_tests {
         let path = root.join("../shared/data/vertical/val.csv");
         let trajs = read_windows(&path).expect("val file");
         let p = Process::for_path(&path, 0).expect("kind from path");
-        let floor = crate::offline::eval::evaluate_floor(&trajs, &p, 1000);
+        let floor = crate::analysis::eval::evaluate_floor(&trajs, &p, 1000);
         assert_eq!(floor.model, "floor (median of 1000)");
         let want = [
             6.66, 8.37, 9.63, 10.44, 10.70, 11.12, 10.87, 9.81, 8.27, 6.37,
@@ -507,7 +507,7 @@ mod process_tests {
         let gmr =
             crate::predict::gmr::model::GmrModel::load(&root.join("models/gmr-vertical/gmr.json"))
                 .expect("shipped GMR");
-        let g = crate::offline::eval::evaluate(&trajs, &gmr);
+        let g = crate::analysis::eval::evaluate(&trajs, &gmr);
         let beaten: Vec<usize> = (0..HORIZON)
             .filter(|&k| g.per_point[k].mean < floor.per_point[k].mean)
             .map(|k| k + 1)
@@ -537,7 +537,7 @@ mod process_tests {
                 seed: 9,
                 design,
             };
-            crate::offline::eval::evaluate_process(&trajs, &p, 20).columns[0]
+            crate::analysis::eval::evaluate_process(&trajs, &p, 20).columns[0]
                 .ade
                 .mean
         };

@@ -5,9 +5,9 @@ use std::time::Instant;
 
 use nalgebra::DMatrix;
 
+use crate::analysis::eval::evaluate;
+use crate::analysis::labelled::Labelled;
 use crate::core::msg::HORIZON;
-use crate::offline::eval::evaluate;
-use crate::offline::labelled::Labelled;
 use crate::predict::Predictor;
 use crate::predict::cv::Cv;
 use crate::predict::gmr::GmrError;
@@ -192,7 +192,7 @@ fn fit_one(
     data: &DMatrix<f64>,
     val_data: &DMatrix<f64>,
     val_trajs: &[crate::core::trajectory::Trajectory],
-    cv: &crate::offline::eval::ModelEval,
+    cv: &crate::analysis::eval::ModelEval,
     cfg: &TrainConfig,
     conv: Convention,
     k: usize,

@@ -310,8 +310,8 @@ mod tests {
     use std::collections::BTreeMap;
 
     use super::*;
+    use crate::analysis::report::{AxisErrors, Example, ModelErrors, Moment};
     use crate::core::stats::MeanStd;
-    use crate::offline::report::{AxisErrors, Example, ModelErrors, Moment};
 
     fn model(name: &str, scale: f64) -> ModelErrors {
         let ms = |v: f64| MeanStd {

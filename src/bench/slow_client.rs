@@ -19,11 +19,11 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use zenoh::Wait;
 
+use crate::bench::{ProcessBenchError, percentile};
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{BusConfig, BusError};
 use crate::core::msg::{Position, Prediction, Score, Window};
 use crate::formats::message_tables::{Row, TableError, read_table};
-use crate::offline::bench::{ProcessBenchError, percentile};
 
 /// What to run.
 pub struct SlowClientBench {
@@ -179,7 +179,7 @@ fn run_case(b: &SlowClientBench, case: Case) -> Result<CaseResult, ProcessBenchE
             .map_err(|e| BusError::Declare {
                 what: "slow client's subscriber",
                 key,
-                why: e.to_string(),
+                source: e,
             })?;
         client = Some((bus, sub));
         connect = vec!["--connect".to_string(), ep];
