@@ -255,6 +255,10 @@ pub struct EvalArgs {
     pub paper: bool,
     #[arg(long, value_enum, default_value = "markdown")]
     pub format: Format,
+    /// Also write the evaluation as `--format json` prints it (the measured models, without
+    /// the `--paper` columns) to FILE, from the same run: one --data only.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<std::path::PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

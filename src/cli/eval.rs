@@ -22,7 +22,11 @@ pub fn execute(args: EvalArgs) -> Result<()> {
         floor_samples,
         paper,
         format,
+        json,
     } = args;
+    if json.is_some() && data.len() != 1 {
+        bail!("--json writes one file's evaluation: give one --data");
+    }
     if !(1..10).contains(&cv_history) {
         bail!("--cv-history must be in 1..=9");
     }
@@ -145,6 +149,11 @@ pub fn execute(args: EvalArgs) -> Result<()> {
                 floor_samples,
             ));
         }
+        if let Some(file) = &json {
+            let text = json_text(path, n, &evals, &coverage)?;
+            std::fs::write(file, format!("{text}\n"))
+                .with_context(|| format!("--json {}", file.display()))?;
+        }
         if paper {
             evals.extend(
                 touchdown::analysis::eval::paper_columns(path)
@@ -164,6 +173,21 @@ pub fn execute(args: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// One file's evaluation as `--format json` prints it.
+fn json_text(
+    path: &Path,
+    n: usize,
+    evals: &[ModelEval],
+    coverage: &[(String, Vec<f64>)],
+) -> Result<String> {
+    Ok(serde_json::to_string_pretty(&serde_json::json!({
+        "data": path,
+        "trajectories": n,
+        "models": evals,
+        "coverage90": coverage.iter().cloned().collect::<std::collections::BTreeMap<_, _>>()
+    }))?)
+}
+
 /// Prints one file's evaluation in `format`.
 fn render(
     format: Format,
@@ -176,12 +200,7 @@ fn render(
 ) -> Result<()> {
     match format {
         touchdown::analysis::report::render::Format::Json => {
-            println!(
-                "{}",
-                serde_json::to_string_pretty(
-                    &serde_json::json!({"data": path, "trajectories": n, "models": evals, "coverage90": coverage.iter().cloned().collect::<std::collections::BTreeMap<_, _>>()})
-                )?
-            )
+            println!("{}", json_text(path, n, evals, coverage)?)
         }
         touchdown::analysis::report::render::Format::Csv => {
             println!("data,model,metric,mean,std,n");

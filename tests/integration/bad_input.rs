@@ -573,7 +573,9 @@ fn each_kind_of_error_reaches_the_terminal_naming_what_and_why() {
             "type = \"replay\"\noutput = \"position\"\npath = \"{}\"\nspeed = 0",
             log.display()
         ),
-        &format!("type = \"mavlink\"\noutput = \"position\"\nurl = \"udpin:{addr}\""),
+        &format!(
+            "type = \"mavlink\"\noutput = \"position\"\nurl = \"udpin:{addr}\"\nprefer = [\"LOCAL_POSITION_NED\"]"
+        ),
     );
     assert!(mavlink.contains("mavlink"), "{mavlink}");
     let (_, err) = run(mavlink, "run");
