@@ -233,8 +233,8 @@ fn the_pipeline_reference_lists_every_registered_component() {
 
 /// The README's way onto the PATH, into a scratch prefix: the installed binary, run from
 /// elsewhere, finds ONNX Runtime beside itself and builds the demo (GAN and discriminator
-/// included). The debug build stands in for the release one (the same code; `./ops/test` has
-/// built it already, a release build would double the suite's time).
+/// included). The binary under test stands in for the release build (the same code; a release
+/// build here would double the suite's time).
 #[test]
 fn ops_install_puts_a_working_touchdown_on_the_path() {
     let block = doc_block("README.md", "install");
@@ -242,7 +242,7 @@ fn ops_install_puts_a_working_touchdown_on_the_path() {
     let prefix = tempfile::tempdir().unwrap();
     let st = Command::new(root().join("ops/install"))
         .arg(prefix.path())
-        .env("TOUCHDOWN_INSTALL_PROFILE", "debug")
+        .env("TOUCHDOWN_INSTALL_BIN", bin())
         .env_remove("ORT_DYLIB_PATH")
         .current_dir(root())
         .status()
