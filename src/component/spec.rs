@@ -47,10 +47,17 @@ pub trait Spec: fmt::Debug + Send + Sync + 'static {
     fn problems(&self) -> Vec<String> {
         Vec::new()
     }
-    /// Can this component take `t` as an input?
-    fn accepts(&self, t: &Topic) -> bool;
-    /// Can this component produce `t`?
-    fn emits(&self, t: &Topic) -> bool;
+    /// Can this component take `t` as an input? None by default (a source): a type that
+    /// forgets to say is refused loudly by the wiring check, never wired silently.
+    fn accepts(&self, t: &Topic) -> bool {
+        let _ = t;
+        false
+    }
+    /// Can this component produce `t`? None by default (a sink).
+    fn emits(&self, t: &Topic) -> bool {
+        let _ = t;
+        false
+    }
     /// Does it join several inputs (`inputs = [...]` on a stage)?
     fn joins(&self) -> bool {
         false

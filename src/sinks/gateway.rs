@@ -47,10 +47,6 @@ impl Spec for GatewayConfig {
         true
     }
 
-    fn emits(&self, _t: &Topic) -> bool {
-        false
-    }
-
     fn wait_for(&self) -> &[String] {
         &self.wait_for
     }

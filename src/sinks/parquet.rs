@@ -103,10 +103,6 @@ impl Spec for ParquetConfig {
         true
     }
 
-    fn emits(&self, _t: &Topic) -> bool {
-        false
-    }
-
     fn component(&self, cx: &BuildCx) -> Result<Box<dyn Component>, BuildError> {
         Ok(Box::new(self.build(cx)?))
     }

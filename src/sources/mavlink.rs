@@ -180,10 +180,6 @@ impl Spec for MavlinkConfig {
         out
     }
 
-    fn accepts(&self, _t: &Topic) -> bool {
-        false
-    }
-
     fn emits(&self, t: &Topic) -> bool {
         *t == Topic::Position
     }

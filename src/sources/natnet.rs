@@ -136,10 +136,6 @@ impl Spec for NatnetConfig {
         out
     }
 
-    fn accepts(&self, _t: &Topic) -> bool {
-        false
-    }
-
     fn emits(&self, t: &Topic) -> bool {
         *t == Topic::Position
     }

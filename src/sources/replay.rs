@@ -57,10 +57,6 @@ impl Spec for ReplayConfig {
         out
     }
 
-    fn accepts(&self, _t: &Topic) -> bool {
-        false
-    }
-
     fn emits(&self, t: &Topic) -> bool {
         *t == Topic::Position
     }

@@ -65,10 +65,6 @@ impl Spec for SimulateConfig {
         out
     }
 
-    fn accepts(&self, _t: &Topic) -> bool {
-        false
-    }
-
     fn emits(&self, t: &Topic) -> bool {
         *t == Topic::Position
     }

@@ -5,13 +5,16 @@
 
 use std::process::Command;
 
-use crate::common::root;
+use crate::common::{bin, root};
 
 #[test]
 fn the_behaviour_snapshot_runs_as_the_readme_shows_it() {
     let dir = tempfile::tempdir().unwrap();
+    // The binary under test (TOUCHDOWN_BIN): a cargo build from inside the test run would build
+    // anew (cargo sees the test's environment) and replace the binary the other tests run.
     let out = Command::new("./ops/behaviour")
         .arg(dir.path())
+        .env("TOUCHDOWN_BIN", bin())
         .current_dir(root())
         .output()
         .unwrap();
@@ -51,6 +54,7 @@ fn the_behaviour_snapshot_runs_as_the_readme_shows_it() {
 #[test]
 fn the_local_demo_runs_as_the_readme_shows_it() {
     let out = Command::new("./ops/local-demo")
+        .env("TOUCHDOWN_BIN", bin())
         .current_dir(root())
         .output()
         .unwrap();
