@@ -14,6 +14,7 @@ use tracing::warn;
 
 use crate::core::msg::{Point, validate_id};
 
+use super::column::{ColumnError, typed};
 use super::{FormatError, file_err};
 
 /// One flight: its samples in file order.
@@ -167,23 +168,12 @@ fn read_flights_parquet(path: &Path, c: &mut Collector) -> Result<(), FormatErro
 }
 
 /// A column as UTF-8 strings, or a message naming it.
-pub fn string_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b StringArray, String> {
-    batch
-        .column_by_name(name)
-        .ok_or_else(|| format!("no column {name:?}"))?
-        .as_any()
-        .downcast_ref::<StringArray>()
-        .ok_or_else(|| format!("column {name:?} is not utf8"))
+pub fn string_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b StringArray, ColumnError> {
+    typed(batch, name, "utf8")
 }
 
-/// A column as f64, or a message naming it.
-pub fn f64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b Float64Array, String> {
-    batch
-        .column_by_name(name)
-        .ok_or_else(|| format!("no column {name:?}"))?
-        .as_any()
-        .downcast_ref::<Float64Array>()
-        .ok_or_else(|| format!("column {name:?} is not float64"))
+pub fn f64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b Float64Array, ColumnError> {
+    typed(batch, name, "float64")
 }
 
 /// Writes flights as a zstd Parquet flight log (the format `read_flights` reads).

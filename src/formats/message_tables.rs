@@ -23,6 +23,7 @@ use arrow_array::{
 };
 use arrow_schema::{ArrowError, DataType, Field, Schema, SchemaRef};
 
+use super::column::{ColumnError, optional, typed};
 use super::flight_log::{f64_col, string_col};
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -42,7 +43,7 @@ pub trait Row: Sized + Send + 'static {
     const VERSION: u32 = 1;
     fn schema() -> SchemaRef;
     fn to_batch(rows: &[Self]) -> Result<RecordBatch, ArrowError>;
-    fn from_batch(batch: &RecordBatch) -> Result<Vec<Self>, String>;
+    fn from_batch(batch: &RecordBatch) -> Result<Vec<Self>, ColumnError>;
     /// Host wall-clock time of the row, ns: decides its `date=` partition.
     fn wall_ns(&self) -> i64;
 }
@@ -109,21 +110,23 @@ fn points_col<'a>(rows: impl Iterator<Item = &'a [Point; HORIZON]>, axis: usize)
     Arc::new(b.finish())
 }
 
-fn read_points(batch: &RecordBatch) -> Result<Vec<[Point; HORIZON]>, String> {
+fn read_points(batch: &RecordBatch) -> Result<Vec<[Point; HORIZON]>, ColumnError> {
+    const WANT: &str = "fixed_size_list<double>[10]";
     let mut cols = Vec::new();
     for name in ["x", "y", "z"] {
-        let a = batch
-            .column_by_name(name)
-            .and_then(|c| c.as_any().downcast_ref::<FixedSizeListArray>())
-            .ok_or_else(|| format!("column {name:?} is not fixed_size_list<double>[10]"))?;
+        let a = typed::<FixedSizeListArray>(batch, name, WANT)?;
+        let wrong = || ColumnError::Type {
+            column: name.to_string(),
+            want: WANT.to_string(),
+        };
         if a.value_length() != HORIZON as i32 {
-            return Err(format!("column {name:?} has lists of {}", a.value_length()));
+            return Err(wrong());
         }
         let v = a
             .values()
             .as_any()
             .downcast_ref::<Float64Array>()
-            .ok_or_else(|| format!("column {name:?} items are not double"))?
+            .ok_or_else(wrong)?
             .clone();
         cols.push(v);
     }
@@ -132,46 +135,29 @@ fn read_points(batch: &RecordBatch) -> Result<Vec<[Point; HORIZON]>, String> {
         .collect())
 }
 
-fn i64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b Int64Array, String> {
-    batch
-        .column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<Int64Array>())
-        .ok_or_else(|| format!("column {name:?} missing or not int64"))
+fn i64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b Int64Array, ColumnError> {
+    typed(batch, name, "int64")
 }
 /// A column added in a later version: `None` in a file of an earlier one.
-fn optional_u64<'b>(batch: &'b RecordBatch, name: &str) -> Result<Option<&'b UInt64Array>, String> {
-    match batch.column_by_name(name) {
-        None => Ok(None),
-        Some(c) => c
-            .as_any()
-            .downcast_ref::<UInt64Array>()
-            .map(Some)
-            .ok_or_else(|| format!("column {name:?} not uint64")),
-    }
+fn optional_u64<'b>(
+    batch: &'b RecordBatch,
+    name: &str,
+) -> Result<Option<&'b UInt64Array>, ColumnError> {
+    optional(batch, name, "uint64")
 }
 fn optional_bool<'b>(
     batch: &'b RecordBatch,
     name: &str,
-) -> Result<Option<&'b BooleanArray>, String> {
-    match batch.column_by_name(name) {
-        None => Ok(None),
-        Some(c) => c
-            .as_any()
-            .downcast_ref::<BooleanArray>()
-            .map(Some)
-            .ok_or_else(|| format!("column {name:?} not boolean")),
-    }
+) -> Result<Option<&'b BooleanArray>, ColumnError> {
+    optional(batch, name, "boolean")
 }
 /// A track number as stored (uint64 column), back to the message's u32.
 fn track_of(col: Option<&UInt64Array>, i: usize) -> u32 {
     col.map(|c| u32::try_from(c.value(i)).unwrap_or(u32::MAX))
         .unwrap_or(0)
 }
-fn u64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b UInt64Array, String> {
-    batch
-        .column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<UInt64Array>())
-        .ok_or_else(|| format!("column {name:?} missing or not uint64"))
+fn u64_col<'b>(batch: &'b RecordBatch, name: &str) -> Result<&'b UInt64Array, ColumnError> {
+    typed(batch, name, "uint64")
 }
 
 impl Row for Position {
@@ -215,7 +201,7 @@ impl Row for Position {
         )
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, ColumnError> {
         let (site, vehicle, source, frame) = (
             string_col(b, "site")?,
             string_col(b, "vehicle")?,
@@ -293,7 +279,7 @@ impl Row for Window {
         )
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, ColumnError> {
         let (site, vehicle, frame) = (
             string_col(b, "site")?,
             string_col(b, "vehicle")?,
@@ -346,11 +332,9 @@ fn flat_list(rows: impl Iterator<Item = Option<Vec<f64>>>) -> ArrayRef {
     Arc::new(b.finish())
 }
 
-fn read_flat_list(b: &RecordBatch, name: &str) -> Result<Vec<Option<Vec<f64>>>, String> {
-    let a = b
-        .column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<ListArray>())
-        .ok_or_else(|| format!("column {name:?} missing or not list<double>"))?;
+fn read_flat_list(b: &RecordBatch, name: &str) -> Result<Vec<Option<Vec<f64>>>, ColumnError> {
+    const WANT: &str = "list<double>";
+    let a = typed::<ListArray>(b, name, WANT)?;
     (0..a.len())
         .map(|i| {
             if a.is_null(i) {
@@ -360,7 +344,10 @@ fn read_flat_list(b: &RecordBatch, name: &str) -> Result<Vec<Option<Vec<f64>>>, 
             let f = v
                 .as_any()
                 .downcast_ref::<Float64Array>()
-                .ok_or_else(|| format!("column {name:?} items are not double"))?;
+                .ok_or_else(|| ColumnError::Type {
+                    column: name.to_string(),
+                    want: WANT.to_string(),
+                })?;
             Ok(Some(f.values().to_vec()))
         })
         .collect()
@@ -422,7 +409,7 @@ impl Row for Prediction {
         )
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, ColumnError> {
         let (site, vehicle, frame) = (
             string_col(b, "site")?,
             string_col(b, "vehicle")?,
@@ -451,14 +438,26 @@ impl Row for Prediction {
                             .map(|s| std::array::from_fn(|k| std::array::from_fn(|a| s[k * 3 + a])))
                             .collect(),
                     ),
-                    Some(v) => return Err(format!("row {i}: samples has {} numbers", v.len())),
+                    Some(v) => {
+                        return Err(ColumnError::value(
+                            i,
+                            "samples",
+                            format!("{} numbers, not a multiple of {per_sample}", v.len()),
+                        ));
+                    }
                 };
                 let cov = match &cov[i] {
                     None => None,
                     Some(v) if v.len() == HORIZON * 9 => {
                         Some(v.chunks(9).map(|c| std::array::from_fn(|j| c[j])).collect())
                     }
-                    Some(v) => return Err(format!("row {i}: cov has {} numbers", v.len())),
+                    Some(v) => {
+                        return Err(ColumnError::value(
+                            i,
+                            "cov",
+                            format!("{} numbers, not {}", v.len(), HORIZON * 9),
+                        ));
+                    }
                 };
                 Ok(Prediction {
                     site: site.value(i).to_string(),
@@ -518,7 +517,7 @@ impl Row for Score {
         )
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, ColumnError> {
         let (site, vehicle, model, scorer) = (
             string_col(b, "site")?,
             string_col(b, "vehicle")?,
@@ -564,20 +563,24 @@ fn opt_axis(rows: &[Option<[Point; HORIZON]>], axis: usize) -> ArrayRef {
 }
 
 /// A nullable list column of exactly 10 numbers per row, back to arrays.
-fn read_ten(b: &RecordBatch, name: &str) -> Result<Vec<Option<[f64; HORIZON]>>, String> {
+fn read_ten(b: &RecordBatch, name: &str) -> Result<Vec<Option<[f64; HORIZON]>>, ColumnError> {
     read_flat_list(b, name)?
         .into_iter()
         .enumerate()
         .map(|(i, v)| match v {
             None => Ok(None),
             Some(v) if v.len() == HORIZON => Ok(Some(std::array::from_fn(|k| v[k]))),
-            Some(v) => Err(format!("row {i}: {name} has {} numbers", v.len())),
+            Some(v) => Err(ColumnError::value(
+                i,
+                name,
+                format!("{} numbers, not {HORIZON}", v.len()),
+            )),
         })
         .collect()
 }
 
 /// Three nullable per-axis list columns (`<prefix>x`, …) back to optional points.
-fn read_axes(b: &RecordBatch, prefix: &str) -> Result<Vec<Option<[Point; HORIZON]>>, String> {
+fn read_axes(b: &RecordBatch, prefix: &str) -> Result<Vec<Option<[Point; HORIZON]>>, ColumnError> {
     let cols: Vec<_> = ["x", "y", "z"]
         .iter()
         .map(|a| read_ten(b, &format!("{prefix}{a}")))
@@ -586,8 +589,10 @@ fn read_axes(b: &RecordBatch, prefix: &str) -> Result<Vec<Option<[Point; HORIZON
         .map(|i| match (cols[0][i], cols[1][i], cols[2][i]) {
             (Some(x), Some(y), Some(z)) => Ok(Some(std::array::from_fn(|k| [x[k], y[k], z[k]]))),
             (None, None, None) => Ok(None),
-            _ => Err(format!(
-                "row {i}: {prefix}x, y, z are not all set or all null"
+            _ => Err(ColumnError::value(
+                i,
+                &format!("{prefix}x"),
+                format!("{prefix}x, {prefix}y, {prefix}z are not all set or all null"),
             )),
         })
         .collect()
@@ -653,7 +658,7 @@ impl Row for PredictionError {
         )
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, ColumnError> {
         let (site, vehicle, frame) = (
             string_col(b, "site")?,
             string_col(b, "vehicle")?,
@@ -689,7 +694,9 @@ impl Row for PredictionError {
                     window_seq: seq.value(i),
                     t_last_ns: t_last.value(i),
                     dt: dt.value(i),
-                    outcome: Outcome::parse(o).ok_or_else(|| format!("row {i}: outcome {o:?}"))?,
+                    outcome: Outcome::parse(o).ok_or_else(|| {
+                        ColumnError::value(i, "outcome", format!("{o:?} is no outcome"))
+                    })?,
                     errors: errors[i],
                     diffs: diffs[i],
                     truth: truth[i],
@@ -746,7 +753,7 @@ impl Row for Accuracy {
         )
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, ColumnError> {
         let (site, model, span) = (
             string_col(b, "site")?,
             string_col(b, "model")?,
@@ -760,10 +767,7 @@ impl Row for Accuracy {
             u64_col(b, "orphan")?,
         );
         let per_point = read_ten(b, "per_point")?;
-        let ade = b
-            .column_by_name("ade")
-            .and_then(|c| c.as_any().downcast_ref::<Float64Array>())
-            .ok_or("column \"ade\" missing or not double")?;
+        let ade = typed::<Float64Array>(b, "ade", "double")?;
         let at = i64_col(b, "at_ns")?;
         Ok((0..b.num_rows())
             .map(|i| Accuracy {
@@ -836,7 +840,7 @@ impl Row for Alert {
         )
     }
 
-    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, String> {
+    fn from_batch(b: &RecordBatch) -> Result<Vec<Self>, ColumnError> {
         let (site, vehicle, model, version, score) = (
             string_col(b, "site")?,
             string_col(b, "vehicle")?,
@@ -914,6 +918,13 @@ pub fn schema_json(schema: &Schema) -> serde_json::Value {
 pub enum TableError {
     #[error("{path}: {why}")]
     File { path: PathBuf, why: String },
+    /// A file whose columns are not the table's.
+    #[error("{path}: {source}")]
+    Column {
+        path: PathBuf,
+        #[source]
+        source: ColumnError,
+    },
     #[error("no {table} table under {dir} (expected {dir}/{table}/date=*/*.parquet)")]
     NoTable { dir: PathBuf, table: &'static str },
 }
@@ -965,7 +976,10 @@ pub fn read_table<R: Row>(dir: &Path) -> Result<Vec<R>, TableError> {
             .map_err(|e| err(&e))?;
         for batch in reader {
             let batch = batch.map_err(|e| err(&e))?;
-            rows.extend(R::from_batch(&batch).map_err(|e| err(&e))?);
+            rows.extend(R::from_batch(&batch).map_err(|source| TableError::Column {
+                path: path.clone(),
+                source,
+            })?);
         }
     }
     Ok(rows)
