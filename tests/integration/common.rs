@@ -15,6 +15,26 @@ pub fn bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_touchdown"))
 }
 
+/// `cmd` with the environment a user's shell gives an ops script: without what cargo and nextest
+/// set for the test itself. A `cargo build` in a script run from a test otherwise sees cargo's
+/// and nextest's variables, finds the build dirty, rebuilds zenoh and touchdown and replaces the
+/// binary the other tests run (seen: 131-165 s, then the next `./ops/test` rebuilt it back).
+pub fn from_a_shell(cmd: &mut Command) -> &mut Command {
+    for (k, _) in std::env::vars_os() {
+        let k = k.to_string_lossy().into_owned();
+        let cargo_own = k.starts_with("CARGO") && k != "CARGO_TARGET_DIR" && k != "CARGO_HOME";
+        if cargo_own
+            || k.starts_with("NEXTEST")
+            || k.starts_with("RUSTUP_TOOLCHAIN")
+            || k == "RUST_RECURSION_COUNT"
+            || k == "LD_LIBRARY_PATH"
+        {
+            cmd.env_remove(&k);
+        }
+    }
+    cmd
+}
+
 /// The shell block after `<!-- doc-test: NAME -->` in `doc` (README.md or docs/…, from the
 /// checkout's root), which a test runs as written (`doc_blocks` checks every block is run,
 /// or says why not).

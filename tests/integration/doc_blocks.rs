@@ -231,14 +231,13 @@ fn the_pipeline_reference_lists_every_registered_component() {
     );
 }
 
-/// The README's way onto the PATH, into a scratch prefix: the installed binary, run from
+/// The README's way onto the PATH (which `.ci/run` runs as written, release build and all), here
+/// into a scratch prefix: the installed binary, run from
 /// elsewhere, finds ONNX Runtime beside itself and builds the demo (GAN and discriminator
 /// included). The binary under test stands in for the release build (the same code; a release
 /// build here would double the suite's time).
 #[test]
 fn ops_install_puts_a_working_touchdown_on_the_path() {
-    let block = doc_block("README.md", "install");
-    assert!(block.starts_with("./ops/install "), "{block}");
     let prefix = tempfile::tempdir().unwrap();
     let st = Command::new(root().join("ops/install"))
         .arg(prefix.path())

@@ -5,16 +5,14 @@
 
 use std::process::Command;
 
-use crate::common::{bin, root};
+use crate::common::{from_a_shell, root};
 
 #[test]
 fn the_behaviour_snapshot_runs_as_the_readme_shows_it() {
     let dir = tempfile::tempdir().unwrap();
-    // The binary under test (TOUCHDOWN_BIN): a cargo build from inside the test run would build
-    // anew (cargo sees the test's environment) and replace the binary the other tests run.
-    let out = Command::new("./ops/behaviour")
+    // As a user's shell runs it: its cargo build is then a no-op (common::from_a_shell).
+    let out = from_a_shell(&mut Command::new("./ops/behaviour"))
         .arg(dir.path())
-        .env("TOUCHDOWN_BIN", bin())
         .current_dir(root())
         .output()
         .unwrap();
@@ -53,8 +51,7 @@ fn the_behaviour_snapshot_runs_as_the_readme_shows_it() {
 /// shared memory, then the report of `out/local`, with every window predicted by every model.
 #[test]
 fn the_local_demo_runs_as_the_readme_shows_it() {
-    let out = Command::new("./ops/local-demo")
-        .env("TOUCHDOWN_BIN", bin())
+    let out = from_a_shell(&mut Command::new("./ops/local-demo"))
         .current_dir(root())
         .output()
         .unwrap();
