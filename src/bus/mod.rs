@@ -42,7 +42,7 @@ use thiserror::Error;
 
 pub use topic::Topic;
 
-use crate::core::msg::{AnyMessage, Data, Message, MsgError, Outgoing, Stats};
+use crate::core::msg::{AnyMessage, Data, MsgError, Outgoing, Stats};
 
 /// `[bus]` section of a pipeline file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -205,8 +205,45 @@ impl BusConfig {
 /// Errors of the bus.
 #[derive(Debug, Error)]
 pub enum BusError {
-    #[error("cannot open zenoh session: {0}")]
-    Open(String),
+    #[error("cannot open zenoh session: {source}")]
+    Open {
+        #[source]
+        source: BackendError,
+    },
+    /// A value of the session's config that zenoh refused.
+    #[error("cannot open zenoh session: config {key} = {value}: {source}")]
+    Config {
+        key: String,
+        value: String,
+        #[source]
+        source: BackendError,
+    },
+    /// A zenoh JSON5 config file that cannot be loaded.
+    #[error("cannot open zenoh session: {path}: {source}")]
+    ConfigFile {
+        path: std::path::PathBuf,
+        #[source]
+        source: BackendError,
+    },
+    #[error(
+        "cannot open zenoh session: certs = {certs} but no identity: set bus.identity, or run a host's share (--host)"
+    )]
+    NoIdentity { certs: std::path::PathBuf },
+    #[error("cannot open zenoh session: {path} is missing (make it with ops/zenoh/make-certs)")]
+    MissingCredential { path: std::path::PathBuf },
+    #[error("cannot open zenoh session: {path}: {source}")]
+    PasswordFile {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// zenoh refused the password (the value is never printed).
+    #[error("cannot open zenoh session: the password of {path}: {source}")]
+    Password {
+        path: std::path::PathBuf,
+        #[source]
+        source: BackendError,
+    },
     /// The backend's own error is kept as the source, its type intact.
     #[error("cannot declare {what} on {key}: {source}")]
     Declare {
@@ -258,6 +295,18 @@ pub enum Payload {
 }
 
 impl Payload {
+    /// The message, if it is one of kind `kind`.
+    pub fn decode_kind(self, kind: crate::core::msg::Kind) -> Result<AnyMessage, MsgError> {
+        match self {
+            Payload::Json(bytes) => kind.decode(&bytes),
+            Payload::Value(v) if v.kind() == kind => Ok(*v),
+            Payload::Value(v) => Err(MsgError::Malformed {
+                schema: kind.schema(),
+                why: format!("a {} message", v.schema()),
+            }),
+        }
+    }
+
     /// The message, if it is one of type `M`.
     pub fn decode<M: Data>(self) -> Result<M, MsgError> {
         match self {
@@ -391,14 +440,5 @@ pub trait Receipts: Send {
 
 /// The schema id of a topic's messages.
 pub fn schema_of(topic: &Topic) -> &'static str {
-    use crate::core::msg::{Accuracy, Alert, Position, Prediction, PredictionError, Score, Window};
-    match topic {
-        Topic::Position => Position::SCHEMA,
-        Topic::Window => Window::SCHEMA,
-        Topic::Prediction { .. } => Prediction::SCHEMA,
-        Topic::Score => Score::SCHEMA,
-        Topic::Error { .. } => PredictionError::SCHEMA,
-        Topic::Accuracy => Accuracy::SCHEMA,
-        Topic::Alert => Alert::SCHEMA,
-    }
+    topic.message_kind().schema()
 }

@@ -28,7 +28,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::core::msg::{MsgError, validate_id};
+use crate::core::msg::{Kind, MsgError, validate_id};
 
 /// Key prefix of everything touchdown publishes.
 pub const PREFIX: &str = "touchdown";
@@ -57,17 +57,22 @@ pub enum Topic {
 }
 
 impl Topic {
-    /// The message kind, which is also the Parquet table it is sunk to.
-    pub fn kind(&self) -> &'static str {
+    /// The kind of message it carries.
+    pub fn message_kind(&self) -> Kind {
         match self {
-            Topic::Position => "position",
-            Topic::Window => "window",
-            Topic::Prediction { .. } => "prediction",
-            Topic::Score => "score",
-            Topic::Error { .. } => "error",
-            Topic::Accuracy => "accuracy",
-            Topic::Alert => "alert",
+            Topic::Position => Kind::Position,
+            Topic::Window => Kind::Window,
+            Topic::Prediction { .. } => Kind::Prediction,
+            Topic::Score => Kind::Score,
+            Topic::Error { .. } => Kind::PredictionError,
+            Topic::Accuracy => Kind::Accuracy,
+            Topic::Alert => Kind::Alert,
         }
+    }
+
+    /// The Parquet table its messages are sunk to.
+    pub fn kind(&self) -> &'static str {
+        self.message_kind().table()
     }
 
     /// Key of one vehicle's messages.

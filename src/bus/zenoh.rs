@@ -52,8 +52,11 @@ impl ZenohBus {
             Mode::Client => "\"client\"",
         };
         let set = |c: &mut Config, k: &str, v: String| {
-            c.insert_json5(k, &v)
-                .map_err(|e| BusError::Open(format!("config {k} = {v}: {e}")))
+            c.insert_json5(k, &v).map_err(|source| BusError::Config {
+                key: k.to_string(),
+                value: v.clone(),
+                source,
+            })
         };
         set(&mut c, "mode", mode.to_string())?;
         set(&mut c, "listen/endpoints", json_list(&cfg.listen))?;
@@ -74,7 +77,7 @@ impl ZenohBus {
         }
         let session = zenoh::open(c)
             .wait()
-            .map_err(|e| BusError::Open(e.to_string()))?;
+            .map_err(|source| BusError::Open { source })?;
         Ok(Self {
             session,
             site: site.to_string(),
@@ -93,26 +96,27 @@ impl ZenohBus {
 /// `transport/auth/usrpwd`; the files are what `ops/zenoh/make-certs` writes).
 fn secure(c: &mut Config, dir: &std::path::Path, identity: Option<&str>) -> Result<(), BusError> {
     let Some(id) = identity else {
-        return Err(BusError::Open(format!(
-            "certs = {} but no identity: set bus.identity, or run a host's share (--host)",
-            dir.display()
-        )));
+        return Err(BusError::NoIdentity {
+            certs: dir.to_path_buf(),
+        });
     };
     let file = |name: String| dir.join(name);
     let must_exist = |p: &std::path::Path| {
         if p.is_file() {
             Ok(())
         } else {
-            Err(BusError::Open(format!(
-                "{} is missing (make it with ops/zenoh/make-certs)",
-                p.display()
-            )))
+            Err(BusError::MissingCredential {
+                path: p.to_path_buf(),
+            })
         }
     };
     let quoted = |p: &std::path::Path| json_string(&p.display().to_string());
     let set = |c: &mut Config, k: &str, v: String| {
-        c.insert_json5(k, &v)
-            .map_err(|e| BusError::Open(format!("config {k} = {v}: {e}")))
+        c.insert_json5(k, &v).map_err(|source| BusError::Config {
+            key: k.to_string(),
+            value: v.clone(),
+            source,
+        })
     };
     let ca = file("ca.pem".into());
     must_exist(&ca)?;
@@ -126,15 +130,20 @@ fn secure(c: &mut Config, dir: &std::path::Path, identity: Option<&str>) -> Resu
     }
     let pw = file(format!("{id}.password"));
     must_exist(&pw)?;
-    let password = std::fs::read_to_string(&pw)
-        .map_err(|e| BusError::Open(format!("{}: {e}", pw.display())))?;
+    let password = std::fs::read_to_string(&pw).map_err(|source| BusError::PasswordFile {
+        path: pw.clone(),
+        source,
+    })?;
     set(c, "transport/auth/usrpwd/user", json_string(id))?;
     // Not through `set`: its error would print the password.
     c.insert_json5(
         "transport/auth/usrpwd/password",
         &json_string(password.trim()),
     )
-    .map_err(|e| BusError::Open(format!("the password of {}: {e}", pw.display())))?;
+    .map_err(|source| BusError::Password {
+        path: pw.clone(),
+        source,
+    })?;
     Ok(())
 }
 
@@ -146,11 +155,16 @@ fn json_string(s: &str) -> String {
 /// this process: routes between clients as the stock router does. `listen`, if not empty,
 /// replaces the file's listen endpoints.
 pub fn open_router(config: &std::path::Path, listen: &[String]) -> Result<Session, BusError> {
-    let mut c = Config::from_file(config)
-        .map_err(|e| BusError::Open(format!("{}: {e}", config.display())))?;
+    let mut c = Config::from_file(config).map_err(|source| BusError::ConfigFile {
+        path: config.to_path_buf(),
+        source,
+    })?;
     let set = |c: &mut Config, k: &str, v: String| {
-        c.insert_json5(k, &v)
-            .map_err(|e| BusError::Open(format!("config {k} = {v}: {e}")))
+        c.insert_json5(k, &v).map_err(|source| BusError::Config {
+            key: k.to_string(),
+            value: v.clone(),
+            source,
+        })
     };
     set(&mut c, "mode", "\"router\"".to_string())?;
     if !listen.is_empty() {
@@ -158,7 +172,7 @@ pub fn open_router(config: &std::path::Path, listen: &[String]) -> Result<Sessio
     }
     zenoh::open(c)
         .wait()
-        .map_err(|e| BusError::Open(e.to_string()))
+        .map_err(|source| BusError::Open { source })
 }
 
 fn json_list(items: &[String]) -> String {

@@ -96,6 +96,16 @@ pub enum Command {
     /// Convert the journals a killed Parquet sink left under DIR into their Parquet files (a
     /// sink does this for its own when it starts; run it while no sink writes to DIR).
     Recover { dir: PathBuf },
+    /// Write the JSON Schemas of every Parquet table and wire message, generated from the
+    /// message types, into DIR (`schemas/` of the repository is this output).
+    Schemas {
+        #[arg(default_value = "schemas")]
+        dir: PathBuf,
+        /// Write nothing: list the files of DIR that differ from the generated ones, and fail
+        /// if any does.
+        #[arg(long)]
+        check: bool,
+    },
     /// Per-model, per-point displacement error from a Parquet sink's directory.
     Report {
         dir: PathBuf,

@@ -13,6 +13,7 @@ mod recover;
 mod report;
 mod router;
 mod run;
+mod schemas;
 mod watch;
 
 use anyhow::Result;
@@ -43,6 +44,7 @@ pub fn execute(cli: Cli) -> Result<()> {
         } => run::execute(&pipeline, &args, Some(&id), None, summary_json.as_deref()),
         Command::Check { pipeline, args } => check::execute(&pipeline, &args),
         Command::Recover { dir } => recover::execute(&dir),
+        Command::Schemas { dir, check } => schemas::execute(&dir, check),
         Command::Report {
             dir,
             format,

@@ -1,5 +1,6 @@
 //! The bottom layer: what everything else speaks in.
 
+pub mod column;
 pub mod future;
 pub mod geodesy;
 pub mod locate;
@@ -8,4 +9,5 @@ pub mod resample;
 pub mod sampling;
 pub mod stats;
 pub mod surprise;
+pub mod table;
 pub mod trajectory;

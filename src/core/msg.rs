@@ -6,8 +6,17 @@
 //! language learns which schema decodes it. Times are integer nanoseconds: `t_ns` is the
 //! vehicle's own clock, `*_ns` stamps named after an event are the host's wall clock (Unix epoch).
 
+use arrow_array::{ArrayRef, RecordBatch};
+use arrow_schema::Field;
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
+
+use super::column::{Column, ColumnError, flat_list, list_field, read_parts};
+use super::table::table;
+
+/// What [`validate_id`] accepts, as the wire schemas' pattern for ids.
+pub const ID_PATTERN: &str = "^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}$";
 
 /// Number of observed points in a window, and of predicted points in a prediction.
 pub const HORIZON: usize = 10;
@@ -59,9 +68,39 @@ pub fn validate_id(what: &'static str, id: &str) -> Result<(), MsgError> {
 }
 
 /// A message type with a wire schema.
-pub trait Message: Serialize + for<'de> Deserialize<'de> {
+pub trait Message: Serialize + for<'de> Deserialize<'de> + JsonSchema {
     /// Schema id, also the file stem under `schemas/wire/`, e.g. `touchdown.position.v1`.
     const SCHEMA: &'static str;
+
+    /// The wire JSON Schema (`schemas/wire/<SCHEMA>.schema.json`), derived from the type: its
+    /// fields, their docs, constraints and which of them may be left out.
+    fn wire_schema() -> serde_json::Value {
+        let mut settings = schemars::generate::SchemaSettings::draft2020_12();
+        // Self-contained properties: a reader sees each field's schema where it is named.
+        settings.inline_subschemas = true;
+        let schema = settings.into_generator().into_root_schema_for::<Self>();
+        let mut v = schema.to_value();
+        plain_docs(&mut v);
+        if let Some(o) = v.as_object_mut() {
+            let doc = o
+                .get("description")
+                .and_then(|d| d.as_str())
+                .unwrap_or_default()
+                .to_string();
+            let encoding = format!("zenoh encoding application/json;{}", Self::SCHEMA);
+            o.insert("$id".into(), Self::SCHEMA.into());
+            o.insert(
+                "description".into(),
+                if doc.is_empty() {
+                    encoding
+                } else {
+                    format!("{doc}\n\n{encoding}")
+                }
+                .into(),
+            );
+        }
+        v
+    }
 
     /// Encodes as the wire JSON.
     fn encode(&self) -> Vec<u8> {
@@ -78,33 +117,59 @@ pub trait Message: Serialize + for<'de> Deserialize<'de> {
     }
 }
 
-/// One position fix of one vehicle, as a source delivered it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Position {
-    pub site: String,
-    pub vehicle: String,
-    /// Id of the source component that produced it.
-    pub source: String,
-    /// Coordinate frame, e.g. `site-enu` (x east, y north, z up, metres, origin at the pad).
-    pub frame: String,
-    /// Vehicle (or log) time, ns.
-    pub t_ns: i64,
-    /// Host wall-clock time when the source received it, ns since the Unix epoch.
-    pub recv_ns: i64,
-    /// Per (source, vehicle) sequence number, from 0.
-    pub seq: u64,
-    /// The vehicle's track at this source, from 0. A new track starts after a reboot (vehicle
-    /// time going backwards) or a touchdown: the window stage restarts the vehicle there.
-    #[serde(default)]
-    pub track: u32,
-    /// The last fix of its track (the vehicle has landed): the window stage forgets the vehicle
-    /// after it, so nothing is predicted for a landed aircraft.
-    #[serde(default)]
-    pub end_of_track: bool,
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
+/// Rust doc links (``[`Window`]``) as plain code spans in a schema's descriptions.
+fn plain_docs(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Object(o) => {
+            for (k, x) in o.iter_mut() {
+                match x {
+                    serde_json::Value::String(d) if k == "description" => {
+                        *d = d.replace("[`", "`").replace("`]", "`");
+                    }
+                    _ => plain_docs(x),
+                }
+            }
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(plain_docs),
+        _ => {}
+    }
+}
+
+table! {
+    #[table(name = "position", version = 2, wall = recv_ns)]
+    /// One position fix of one vehicle, as a source delivered it.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    pub struct Position {
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub site: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub vehicle: String,
+        /// Id of the source component that produced it.
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub source: String,
+        /// Coordinate frame, e.g. `site-enu` (x east, y north, z up, metres, origin at the pad).
+        pub frame: String,
+        /// Vehicle (or log) time, ns.
+        pub t_ns: i64,
+        /// Host wall-clock time when the source received it, ns since the Unix epoch.
+        pub recv_ns: i64,
+        /// Per (source, vehicle) sequence number, from 0.
+        pub seq: u64,
+        /// The vehicle's track at this source, from 0. A new track starts after a reboot (vehicle
+        /// time going backwards) or a touchdown: the window stage restarts the vehicle there.
+        #[serde(default)]
+        [added = 2]
+        pub track: u32,
+        /// The last fix of its track (the vehicle has landed): the window stage forgets the vehicle
+        /// after it, so nothing is predicted for a landed aircraft.
+        #[serde(default)]
+        [added = 2]
+        pub end_of_track: bool,
+        pub x: f64,
+        pub y: f64,
+        pub z: f64,
+    }
 }
 
 impl Message for Position {
@@ -117,83 +182,105 @@ impl Position {
     }
 }
 
-/// The last [`HORIZON`] points of a vehicle's track, resampled at a fixed step.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Window {
-    pub site: String,
-    pub vehicle: String,
-    pub frame: String,
-    /// Resampling step, seconds.
-    pub dt: f64,
-    /// Largest gap between samples the resampler bridged, seconds (a longer one reset the track).
-    pub max_gap: f64,
-    /// Oldest first; `points[9]` is at `t_last_ns`, `points[i]` at `t_last_ns - (9 - i) * dt`.
-    pub points: [Point; HORIZON],
-    /// Vehicle time of the last point, ns (a multiple of dt).
-    pub t_last_ns: i64,
-    /// Per-vehicle window number, from 0, as emitted by the window stage (it goes on across tracks).
-    pub seq: u64,
-    /// The [`Position::track`] its points come from.
-    #[serde(default)]
-    pub track: u32,
-    /// Host wall-clock time when the window was emitted, ns.
-    pub created_ns: i64,
+table! {
+    #[table(name = "window", version = 2, wall = created_ns)]
+    /// The last [`HORIZON`] points of a vehicle's track, resampled at a fixed step.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    pub struct Window {
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub site: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub vehicle: String,
+        pub frame: String,
+        /// Resampling step, seconds.
+        #[schemars(extend("exclusiveMinimum" = 0))]
+        pub dt: f64,
+        /// Largest gap between samples the resampler bridged, seconds (a longer one reset the track).
+        pub max_gap: f64,
+        /// Per-vehicle window number, from 0, as emitted by the window stage (it goes on across tracks).
+        pub seq: u64,
+        /// The [`Position::track`] its points come from.
+        #[serde(default)]
+        [added = 2]
+        pub track: u32,
+        /// Vehicle time of the last point, ns (a multiple of dt).
+        pub t_last_ns: i64,
+        /// Host wall-clock time when the window was emitted, ns.
+        pub created_ns: i64,
+        /// Oldest first; `points[9]` is at `t_last_ns`, `points[i]` at `t_last_ns - (9 - i) * dt`.
+        [column = ""]
+        pub points: [Point; HORIZON],
+    }
 }
 
 impl Message for Window {
     const SCHEMA: &'static str = "touchdown.window.v2";
 }
 
-/// A model's prediction of the next [`HORIZON`] points after a window.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Prediction {
-    pub site: String,
-    pub vehicle: String,
-    pub frame: String,
-    /// Model name (the key chunk after `prediction/`), e.g. `cv`.
-    pub model: String,
-    pub model_version: String,
-    /// `seq` of the window it answers.
-    pub window_seq: u64,
-    /// `t_last_ns` of that window; `points[k]` is at `t_last_ns + (k + 1) * dt`.
-    pub t_last_ns: i64,
-    pub dt: f64,
-    /// Point prediction (mean), nearest first.
-    pub points: [Point; HORIZON],
-    /// Optional samples of the predictive distribution, each [`HORIZON`] points.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub samples: Option<Vec<[Point; HORIZON]>>,
-    /// Optional per-point 3x3 covariance, row-major.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub cov: Option<Vec<[f64; 9]>>,
-    /// Wall-clock time the window was emitted, ns (copied from the window).
-    pub window_created_ns: i64,
-    /// Wall-clock time the prediction was made, ns.
-    pub predicted_ns: i64,
+table! {
+    #[table(name = "prediction", version = 1, wall = predicted_ns)]
+    /// A model's prediction of the next [`HORIZON`] points after a window.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    pub struct Prediction {
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub site: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub vehicle: String,
+        pub frame: String,
+        /// Model name (the key chunk after `prediction/`), e.g. `cv`.
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub model: String,
+        pub model_version: String,
+        /// `seq` of the window it answers.
+        pub window_seq: u64,
+        /// `t_last_ns` of that window; `points[k]` is at `t_last_ns + (k + 1) * dt`.
+        pub t_last_ns: i64,
+        #[schemars(extend("exclusiveMinimum" = 0))]
+        pub dt: f64,
+        /// Point prediction (mean), nearest first.
+        [column = ""]
+        pub points: [Point; HORIZON],
+        /// Optional samples of the predictive distribution, each [`HORIZON`] points.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pub samples: Option<Vec<[Point; HORIZON]>>,
+        /// Optional per-point 3x3 covariance, row-major.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pub cov: Option<Vec<[f64; 9]>>,
+        /// Wall-clock time the window was emitted, ns (copied from the window).
+        pub window_created_ns: i64,
+        /// Wall-clock time the prediction was made, ns.
+        pub predicted_ns: i64,
+    }
 }
 
 impl Message for Prediction {
     const SCHEMA: &'static str = "touchdown.prediction.v1";
 }
 
-/// The discriminator's score of one trajectory: a window's observed points followed by a model's
-/// prediction, or by what really happened (`model = "truth"`). A logit: real scores high.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Score {
-    pub site: String,
-    pub vehicle: String,
-    /// Whose continuation was scored: a model name, or `truth`.
-    pub model: String,
-    /// Version of the discriminator.
-    pub scorer: String,
-    pub window_seq: u64,
-    pub t_last_ns: i64,
-    pub score: f64,
-    pub window_created_ns: i64,
-    pub scored_ns: i64,
+table! {
+    #[table(name = "score", version = 1, wall = scored_ns)]
+    /// The discriminator's score of one trajectory: a window's observed points followed by a model's
+    /// prediction, or by what really happened (`model = "truth"`). A logit: real scores high.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    pub struct Score {
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub site: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub vehicle: String,
+        /// Whose continuation was scored: a model name, or `truth`.
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub model: String,
+        /// Version of the discriminator.
+        pub scorer: String,
+        pub window_seq: u64,
+        pub t_last_ns: i64,
+        pub score: f64,
+        pub window_created_ns: i64,
+        pub scored_ns: i64,
+    }
 }
 
 impl Message for Score {
@@ -201,7 +288,9 @@ impl Message for Score {
 }
 
 /// How a prediction was judged against what really followed it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Outcome {
     /// The ten points that followed were all there: `errors` has them.
@@ -228,96 +317,162 @@ impl Outcome {
     }
 }
 
-/// One prediction judged against what really followed it (stage `error`), on
-/// `touchdown/<site>/error/<model>/<vehicle>` and in the Parquet table `error`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PredictionError {
-    pub site: String,
-    pub vehicle: String,
-    pub frame: String,
-    pub model: String,
-    pub model_version: String,
-    pub window_seq: u64,
-    pub t_last_ns: i64,
-    pub dt: f64,
-    pub outcome: Outcome,
-    /// Per point k = 1..10, the distance of prediction and truth (evaluated only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub errors: Option<[f64; HORIZON]>,
-    /// Per point, prediction minus truth on each axis (evaluated only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub diffs: Option<[Point; HORIZON]>,
-    /// What really followed, resampled at `dt` (evaluated only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub truth: Option<[Point; HORIZON]>,
-    pub window_created_ns: i64,
-    pub predicted_ns: i64,
-    /// Wall-clock time the truth was complete and the prediction judged, ns.
-    pub judged_ns: i64,
+/// Stored as its name (`evaluated`, `incomplete`, `orphan`).
+impl Column for Outcome {
+    fn fields(name: &str) -> Vec<Field> {
+        String::fields(name)
+    }
+    fn arrays(values: &[&Self]) -> Vec<ArrayRef> {
+        vec![std::sync::Arc::new(
+            arrow_array::StringArray::from_iter_values(values.iter().map(|o| o.name())),
+        )]
+    }
+    fn read(batch: &RecordBatch, name: &str) -> Result<Vec<Self>, ColumnError> {
+        String::read(batch, name)?
+            .into_iter()
+            .enumerate()
+            .map(|(i, o)| {
+                Outcome::parse(&o)
+                    .ok_or_else(|| ColumnError::value(i, name, format!("{o:?} is no outcome")))
+            })
+            .collect()
+    }
+}
+
+/// A prediction's per-point 3x3 covariances: one nullable `list<double>` column of
+/// [`HORIZON`] × 9 numbers (`[k][row][col]`).
+impl Column for Option<Vec<[f64; 9]>> {
+    fn fields(name: &str) -> Vec<Field> {
+        vec![list_field(name)]
+    }
+    fn arrays(values: &[&Self]) -> Vec<ArrayRef> {
+        vec![flat_list(values.iter().map(|c| {
+            c.as_ref().map(|c| c.iter().flatten().copied().collect())
+        }))]
+    }
+    fn read(batch: &RecordBatch, name: &str) -> Result<Vec<Self>, ColumnError> {
+        read_parts::<9>(batch, name, Some(HORIZON))
+    }
+}
+
+table! {
+    #[table(name = "error", version = 1, wall = judged_ns)]
+    /// One prediction judged against what really followed it (stage `error`), on
+    /// `touchdown/<site>/error/<model>/<vehicle>` and in the Parquet table `error`.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    pub struct PredictionError {
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub site: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub vehicle: String,
+        pub frame: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub model: String,
+        pub model_version: String,
+        pub window_seq: u64,
+        pub t_last_ns: i64,
+        #[schemars(extend("exclusiveMinimum" = 0))]
+        pub dt: f64,
+        pub outcome: Outcome,
+        /// Per point k = 1..10, the distance of prediction and truth (evaluated only).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pub errors: Option<[f64; HORIZON]>,
+        /// Per point, prediction minus truth on each axis (evaluated only).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        [column = "diff_"]
+        pub diffs: Option<[Point; HORIZON]>,
+        /// What really followed, resampled at `dt` (evaluated only).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        [column = "truth_"]
+        pub truth: Option<[Point; HORIZON]>,
+        pub window_created_ns: i64,
+        pub predicted_ns: i64,
+        /// Wall-clock time the truth was complete and the prediction judged, ns.
+        pub judged_ns: i64,
+    }
 }
 
 impl Message for PredictionError {
     const SCHEMA: &'static str = "touchdown.error.v1";
 }
 
-/// One model's accuracy over a span of a run (stage `accuracy`), every few seconds on
-/// `touchdown/<site>/accuracy/<model>` and in the Parquet table `accuracy`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Accuracy {
-    pub site: String,
-    pub model: String,
-    /// `since_start`, or `recent` (the last `seconds`).
-    pub span: String,
-    /// Seconds the span covers: since the first judged prediction, or the configured window.
-    pub seconds: f64,
-    /// Judged predictions in the span, by outcome.
-    pub predictions: u64,
-    pub evaluated: u64,
-    pub incomplete: u64,
-    pub orphan: u64,
-    /// Per point k = 1..10, the mean error of the evaluated ones (none evaluated: absent).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub per_point: Option<[f64; HORIZON]>,
-    /// Their average displacement error: the mean of `per_point`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub ade: Option<f64>,
-    pub at_ns: i64,
+table! {
+    #[table(name = "accuracy", version = 1, wall = at_ns)]
+    /// One model's accuracy over a span of a run (stage `accuracy`), every few seconds on
+    /// `touchdown/<site>/accuracy/<model>` and in the Parquet table `accuracy`.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    pub struct Accuracy {
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub site: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub model: String,
+        /// `since_start`, or `recent` (the last `seconds`).
+        #[schemars(extend("enum" = ["since_start", "recent"]))]
+        pub span: String,
+        /// Seconds the span covers: since the first judged prediction, or the configured window.
+        #[schemars(range(min = 0.0))]
+        pub seconds: f64,
+        /// Judged predictions in the span, by outcome.
+        pub predictions: u64,
+        pub evaluated: u64,
+        pub incomplete: u64,
+        pub orphan: u64,
+        /// Per point k = 1..10, the mean error of the evaluated ones (none evaluated: absent).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pub per_point: Option<[f64; HORIZON]>,
+        /// Their average displacement error: the mean of `per_point`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pub ade: Option<f64>,
+        pub at_ns: i64,
+    }
 }
 
 impl Message for Accuracy {
     const SCHEMA: &'static str = "touchdown.accuracy.v1";
 }
 
-/// A surprise alert (stage `surprise`): the real future of a window was more surprising under a
-/// model's samples than `alpha` of normal training windows, on `touchdown/<site>/alert/<vehicle>`
-/// and in the Parquet table `alert`. Both scores are given; `score` names the one that decided.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Alert {
-    pub site: String,
-    pub vehicle: String,
-    /// The model whose samples the future was judged under, e.g. `gan`.
-    pub model: String,
-    pub model_version: String,
-    pub window_seq: u64,
-    /// `t_last_ns` of that window; its future ended at `t_last_ns + 10·dt`.
-    pub t_last_ns: i64,
-    pub dt: f64,
-    /// `energy` or `discriminator`.
-    pub score: String,
-    /// The deciding score's p-value against normal training windows.
-    pub p_value: f64,
-    pub alpha: f64,
-    /// The truth's energy ratio among the samples (about 1 when it is like them), its p-value.
-    pub energy: f64,
-    pub energy_p: f64,
-    /// The discriminator's logit of the window followed by the truth, its p-value.
-    pub discriminator: f64,
-    pub discriminator_p: f64,
-    pub window_created_ns: i64,
-    pub alerted_ns: i64,
+table! {
+    #[table(name = "alert", version = 1, wall = alerted_ns)]
+    /// A surprise alert (stage `surprise`): the real future of a window was more surprising under a
+    /// model's samples than `alpha` of normal training windows, on `touchdown/<site>/alert/<vehicle>`
+    /// and in the Parquet table `alert`. Both scores are given; `score` names the one that decided.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    pub struct Alert {
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub site: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub vehicle: String,
+        /// The model whose samples the future was judged under, e.g. `gan`.
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub model: String,
+        pub model_version: String,
+        pub window_seq: u64,
+        /// `t_last_ns` of that window; its future ended at `t_last_ns + 10·dt`.
+        pub t_last_ns: i64,
+        #[schemars(extend("exclusiveMinimum" = 0))]
+        pub dt: f64,
+        /// `energy` or `discriminator`.
+        #[schemars(extend("enum" = ["energy", "discriminator"]))]
+        pub score: String,
+        /// The deciding score's p-value against normal training windows.
+        #[schemars(range(min = 0.0, max = 1.0))]
+        pub p_value: f64,
+        #[schemars(range(min = 0.0, max = 1.0))]
+        pub alpha: f64,
+        /// The truth's energy ratio among the samples (about 1 when it is like them), its p-value.
+        pub energy: f64,
+        #[schemars(range(min = 0.0, max = 1.0))]
+        pub energy_p: f64,
+        /// The discriminator's logit of the window followed by the truth, its p-value.
+        pub discriminator: f64,
+        #[schemars(range(min = 0.0, max = 1.0))]
+        pub discriminator_p: f64,
+        pub window_created_ns: i64,
+        pub alerted_ns: i64,
+    }
 }
 
 impl Message for Alert {
@@ -325,10 +480,11 @@ impl Message for Alert {
 }
 
 /// End of stream from one producer on one topic, published on the topic's root key.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EndOfStream {
     /// Component id of the producer that has finished.
+    #[schemars(regex(pattern = ID_PATTERN))]
     pub producer: String,
 }
 
@@ -341,10 +497,11 @@ impl Message for EndOfStream {
 /// consumer, which a liveliness token only suggests. Told apart from end of stream by its
 /// encoding, and by its field: a subscriber that ignores encodings and reads every root-key
 /// payload as end of stream rejects it as malformed instead of ending the input.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Probe {
     /// Component id of the producer that is starting.
+    #[schemars(regex(pattern = ID_PATTERN))]
     pub probe_from: String,
 }
 
@@ -354,10 +511,12 @@ impl Message for Probe {
 
 /// A component's counters, published every second on `touchdown/<site>/stats/<component>` (the
 /// wiring monitor's input: `touchdown watch`). Never on a data topic, never blocking.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Stats {
+    #[schemars(regex(pattern = ID_PATTERN))]
     pub site: String,
+    #[schemars(regex(pattern = ID_PATTERN))]
     pub component: String,
     /// The component's `type` in the pipeline file.
     #[serde(rename = "type")]
@@ -382,9 +541,11 @@ pub struct Stats {
     pub at_ns: i64,
     /// The edge machine it runs on, when the pipeline names one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(regex(pattern = ID_PATTERN))]
     pub host: Option<String>,
     /// How far behind its newest input it is, in seconds (see `Probe::lag`).
     #[serde(default)]
+    #[schemars(range(min = 0.0))]
     pub lag_s: f64,
 }
 
@@ -400,86 +561,23 @@ pub fn now_ns() -> i64 {
         .unwrap_or(0)
 }
 
-/// A data message of any kind, owned: what a backend without an encoding hands over.
-// A judgement carries its truth and differences (about 700 bytes); an in-memory delivery is
-// already boxed (`Payload::Value`), so the enum's size costs a copy, not an allocation.
-#[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone, PartialEq)]
-pub enum AnyMessage {
-    Position(Position),
-    Window(Window),
-    Prediction(Prediction),
-    Score(Score),
-    PredictionError(PredictionError),
-    Accuracy(Accuracy),
-    Alert(Alert),
-}
-
-/// A data message of any kind, borrowed: what a component publishes.
-#[derive(Debug, Clone, Copy)]
-pub enum Outgoing<'a> {
-    Position(&'a Position),
-    Window(&'a Window),
-    Prediction(&'a Prediction),
-    Score(&'a Score),
-    PredictionError(&'a PredictionError),
-    Accuracy(&'a Accuracy),
-    Alert(&'a Alert),
-}
-
-impl AnyMessage {
-    /// The message borrowed, to publish it.
-    pub fn as_outgoing(&self) -> Outgoing<'_> {
-        match self {
-            AnyMessage::Position(p) => Outgoing::Position(p),
-            AnyMessage::Window(w) => Outgoing::Window(w),
-            AnyMessage::Prediction(p) => Outgoing::Prediction(p),
-            AnyMessage::Score(s) => Outgoing::Score(s),
-            AnyMessage::PredictionError(e) => Outgoing::PredictionError(e),
-            AnyMessage::Accuracy(a) => Outgoing::Accuracy(a),
-            AnyMessage::Alert(a) => Outgoing::Alert(a),
+/// Calls macro `$m` with every data message kind (each a `table!` struct with a
+/// [`Message`] impl): the one list of kinds, from which [`AnyMessage`], [`Outgoing`], [`Kind`],
+/// the [`Data`] impls and the generated schema files are made. A new kind is one more name here.
+macro_rules! with_data_kinds {
+    ($m:ident) => {
+        $m! {
+            Position,
+            Window,
+            Prediction,
+            Score,
+            PredictionError,
+            Accuracy,
+            Alert
         }
-    }
-
-    pub fn schema(&self) -> &'static str {
-        match self {
-            AnyMessage::Position(_) => Position::SCHEMA,
-            AnyMessage::Window(_) => Window::SCHEMA,
-            AnyMessage::Prediction(_) => Prediction::SCHEMA,
-            AnyMessage::Score(_) => Score::SCHEMA,
-            AnyMessage::PredictionError(_) => PredictionError::SCHEMA,
-            AnyMessage::Accuracy(_) => Accuracy::SCHEMA,
-            AnyMessage::Alert(_) => Alert::SCHEMA,
-        }
-    }
+    };
 }
-
-impl Outgoing<'_> {
-    /// The wire JSON.
-    pub fn encode(&self) -> Vec<u8> {
-        match self {
-            Outgoing::Position(m) => m.encode(),
-            Outgoing::Window(m) => m.encode(),
-            Outgoing::Prediction(m) => m.encode(),
-            Outgoing::Score(m) => m.encode(),
-            Outgoing::PredictionError(m) => m.encode(),
-            Outgoing::Accuracy(m) => m.encode(),
-            Outgoing::Alert(m) => m.encode(),
-        }
-    }
-
-    pub fn to_owned(&self) -> AnyMessage {
-        match self {
-            Outgoing::Position(m) => AnyMessage::Position((*m).clone()),
-            Outgoing::Window(m) => AnyMessage::Window((*m).clone()),
-            Outgoing::Prediction(m) => AnyMessage::Prediction((*m).clone()),
-            Outgoing::Score(m) => AnyMessage::Score((*m).clone()),
-            Outgoing::PredictionError(m) => AnyMessage::PredictionError((*m).clone()),
-            Outgoing::Accuracy(m) => AnyMessage::Accuracy((*m).clone()),
-            Outgoing::Alert(m) => AnyMessage::Alert((*m).clone()),
-        }
-    }
-}
+pub(crate) use with_data_kinds;
 
 /// The data messages (not the control ones): what components send and receive.
 pub trait Data: Message + Clone {
@@ -488,28 +586,105 @@ pub trait Data: Message + Clone {
     fn from_any(m: AnyMessage) -> Option<Self>;
 }
 
-macro_rules! data {
-    ($t:ident) => {
-        impl Data for $t {
-            fn outgoing(&self) -> Outgoing<'_> {
-                Outgoing::$t(self)
+macro_rules! define_data_kinds {
+    ($($kind:ident),* $(,)?) => {
+        /// A data message of any kind, owned: what a backend without an encoding hands over.
+        // A judgement carries its truth and differences (about 700 bytes); an in-memory delivery
+        // is already boxed (`Payload::Value`), so the enum's size costs a copy, not an allocation.
+        #[allow(clippy::large_enum_variant)]
+        #[derive(Debug, Clone, PartialEq)]
+        pub enum AnyMessage {
+            $($kind($kind),)*
+        }
+
+        /// A data message of any kind, borrowed: what a component publishes.
+        #[derive(Debug, Clone, Copy)]
+        pub enum Outgoing<'a> {
+            $($kind(&'a $kind),)*
+        }
+
+        /// The kinds of data message.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+        pub enum Kind {
+            $($kind,)*
+        }
+
+        impl Kind {
+            /// Every kind.
+            pub const ALL: &'static [Kind] = &[$(Kind::$kind,)*];
+
+            /// The wire schema id of its messages.
+            pub fn schema(self) -> &'static str {
+                match self {
+                    $(Kind::$kind => <$kind as Message>::SCHEMA,)*
+                }
             }
-            fn from_any(m: AnyMessage) -> Option<Self> {
-                match m {
-                    AnyMessage::$t(v) => Some(v),
-                    _ => None,
+
+            /// The Parquet table its messages are kept in.
+            pub fn table(self) -> &'static str {
+                match self {
+                    $(Kind::$kind => <$kind as super::table::Row>::TABLE,)*
+                }
+            }
+
+            /// Decodes wire JSON of this kind.
+            pub fn decode(self, bytes: &[u8]) -> Result<AnyMessage, MsgError> {
+                match self {
+                    $(Kind::$kind => <$kind as Message>::decode(bytes).map(AnyMessage::$kind),)*
                 }
             }
         }
+
+        impl AnyMessage {
+            /// The message borrowed, to publish it.
+            pub fn as_outgoing(&self) -> Outgoing<'_> {
+                match self {
+                    $(AnyMessage::$kind(m) => Outgoing::$kind(m),)*
+                }
+            }
+
+            pub fn kind(&self) -> Kind {
+                match self {
+                    $(AnyMessage::$kind(_) => Kind::$kind,)*
+                }
+            }
+
+            pub fn schema(&self) -> &'static str {
+                self.kind().schema()
+            }
+        }
+
+        impl Outgoing<'_> {
+            /// The wire JSON.
+            pub fn encode(&self) -> Vec<u8> {
+                match self {
+                    $(Outgoing::$kind(m) => m.encode(),)*
+                }
+            }
+
+            pub fn to_owned(&self) -> AnyMessage {
+                match self {
+                    $(Outgoing::$kind(m) => AnyMessage::$kind((*m).clone()),)*
+                }
+            }
+        }
+
+        $(
+            impl Data for $kind {
+                fn outgoing(&self) -> Outgoing<'_> {
+                    Outgoing::$kind(self)
+                }
+                fn from_any(m: AnyMessage) -> Option<Self> {
+                    match m {
+                        AnyMessage::$kind(v) => Some(v),
+                        _ => None,
+                    }
+                }
+            }
+        )*
     };
 }
-data!(Position);
-data!(Window);
-data!(Prediction);
-data!(Score);
-data!(PredictionError);
-data!(Accuracy);
-data!(Alert);
+with_data_kinds!(define_data_kinds);
 
 #[cfg(test)]
 mod tests {

@@ -14,8 +14,8 @@ use tracing::warn;
 
 use crate::core::msg::{Point, validate_id};
 
-use super::column::{ColumnError, typed};
 use super::{FormatError, file_err};
+use crate::core::column::{ColumnError, typed};
 
 /// One flight: its samples in file order.
 #[derive(Debug, Clone, PartialEq)]

@@ -2,11 +2,11 @@
 //! offline data), the Arrow tables of bus messages that the Parquet sink writes and reports
 //! read, and the live sources' wire formats (MAVLink frames and `.tlog`s).
 
-pub mod column;
 pub mod flight_log;
 pub mod journal;
 pub mod mavlink_wire;
 pub mod message_tables;
+pub mod schemas;
 pub mod window_file;
 
 use std::path::{Path, PathBuf};

@@ -20,10 +20,7 @@ use tracing::info;
 use crate::bus::{Payload, Topic};
 use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io};
-use crate::core::msg::{
-    Accuracy, Alert, AnyMessage, MsgError, Position, Prediction, PredictionError, Score, Window,
-    validate_id,
-};
+use crate::core::msg::{AnyMessage, MsgError, validate_id};
 
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -74,17 +71,9 @@ impl GatewayConfig {
 
 pub struct Gateway;
 
-/// The message in a payload, of the type its topic carries.
+/// The message in a payload, of the kind its topic carries.
 fn decode(topic: &Topic, payload: Payload) -> Result<AnyMessage, MsgError> {
-    Ok(match topic {
-        Topic::Position => AnyMessage::Position(payload.decode::<Position>()?),
-        Topic::Window => AnyMessage::Window(payload.decode::<Window>()?),
-        Topic::Prediction { .. } => AnyMessage::Prediction(payload.decode::<Prediction>()?),
-        Topic::Score => AnyMessage::Score(payload.decode::<Score>()?),
-        Topic::Error { .. } => AnyMessage::PredictionError(payload.decode::<PredictionError>()?),
-        Topic::Accuracy => AnyMessage::Accuracy(payload.decode::<Accuracy>()?),
-        Topic::Alert => AnyMessage::Alert(payload.decode::<Alert>()?),
-    })
+    payload.decode_kind(topic.message_kind())
 }
 
 impl Component for Gateway {
@@ -117,6 +106,7 @@ mod tests {
     use super::*;
     use crate::component::UpstreamDt;
     use crate::component::harness::{FEEDER, cx, drive_exporting};
+    use crate::core::msg::Position;
 
     fn position(seq: u64) -> Position {
         Position {

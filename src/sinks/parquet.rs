@@ -28,7 +28,8 @@ use crate::bus::Topic;
 use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
 use crate::core::msg::{
-    Accuracy, Alert, Data, Position, Prediction, PredictionError, Score, Window,
+    Accuracy, Alert, Data, Kind, Position, Prediction, PredictionError, Score, Window,
+    with_data_kinds,
 };
 use crate::formats::journal::{self, Journal};
 use crate::formats::message_tables::Row;
@@ -113,6 +114,22 @@ impl Declare for ParquetConfig {
     const ROLE: Role = Role::Sink;
 }
 
+/// One writer per data kind, in [`Kind::ALL`] order (so `tables[kind as usize]` is its own).
+macro_rules! table_writers {
+    ($($kind:ident),* $(,)?) => {
+        |dir: &Path, sink: &str, props: &WriterProperties, cfg: &ParquetConfig| -> Vec<Box<dyn Table>> {
+            vec![$(
+                Box::new(TableWriter::<$kind>::new(
+                    dir.join(<$kind as Row>::TABLE),
+                    sink.to_string(),
+                    props.clone(),
+                    cfg.clone(),
+                )),
+            )*]
+        }
+    };
+}
+
 impl ParquetConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<ParquetSink, BuildError> {
         let dir = cx.resolve(&self.dir);
@@ -124,47 +141,14 @@ impl ParquetConfig {
         })?;
         let props = writer_props(level, self.batch_rows);
         let sink = cx.id().to_string();
+        let make = with_data_kinds!(table_writers);
+        let tables = make(&dir, &sink, &props, self);
         Ok(ParquetSink {
-            dir: dir.clone(),
-            props: props.clone(),
-            sink: sink.clone(),
-            positions: TableWriter::new(
-                dir.join(Position::TABLE),
-                sink.clone(),
-                props.clone(),
-                self.clone(),
-            ),
-            windows: TableWriter::new(
-                dir.join(Window::TABLE),
-                sink.clone(),
-                props.clone(),
-                self.clone(),
-            ),
-            predictions: TableWriter::new(
-                dir.join(Prediction::TABLE),
-                sink.clone(),
-                props.clone(),
-                self.clone(),
-            ),
-            scores: TableWriter::new(
-                dir.join(Score::TABLE),
-                sink.clone(),
-                props.clone(),
-                self.clone(),
-            ),
-            errors: TableWriter::new(
-                dir.join(PredictionError::TABLE),
-                sink.clone(),
-                props.clone(),
-                self.clone(),
-            ),
-            accuracy: TableWriter::new(
-                dir.join(Accuracy::TABLE),
-                sink.clone(),
-                props.clone(),
-                self.clone(),
-            ),
-            alerts: TableWriter::new(dir.join(Alert::TABLE), sink, props, self.clone()),
+            dir,
+            props,
+            sink,
+            tables,
+            routes: Vec::new(),
         })
     }
 }
@@ -426,54 +410,86 @@ impl<R: Row> TableWriter<R> {
     }
 }
 
+/// One table of the sink, whatever its kind: what the sink asks of each.
+trait Table: Send {
+    /// The table's name, its directory under the sink's.
+    fn name(&self) -> &'static str;
+    /// Takes one message of the table's kind (a message of another kind is counted as
+    /// malformed and dropped).
+    fn push(&mut self, io: &mut Io, payload: Payload) -> Result<(), WriteError>;
+    fn deadline(&self) -> Option<Instant>;
+    fn on_time(&mut self, now: Instant) -> Result<(), WriteError>;
+    fn finish(&mut self) -> Result<(), WriteError>;
+    fn rows(&self) -> u64;
+}
+
+impl<R: Data + Row> Table for TableWriter<R> {
+    fn name(&self) -> &'static str {
+        R::TABLE
+    }
+    fn push(&mut self, io: &mut Io, payload: Payload) -> Result<(), WriteError> {
+        match payload.decode::<R>() {
+            Ok(m) => TableWriter::push(self, m),
+            Err(e) => {
+                io.drop_msg("malformed", e);
+                Ok(())
+            }
+        }
+    }
+    fn deadline(&self) -> Option<Instant> {
+        TableWriter::deadline(self)
+    }
+    fn on_time(&mut self, now: Instant) -> Result<(), WriteError> {
+        TableWriter::on_time(self, now)
+    }
+    fn finish(&mut self) -> Result<(), WriteError> {
+        TableWriter::finish(self)
+    }
+    fn rows(&self) -> u64 {
+        self.rows
+    }
+}
+
 pub struct ParquetSink {
     dir: PathBuf,
     props: WriterProperties,
     sink: String,
-    positions: TableWriter<Position>,
-    windows: TableWriter<Window>,
-    predictions: TableWriter<Prediction>,
-    scores: TableWriter<Score>,
-    errors: TableWriter<PredictionError>,
-    accuracy: TableWriter<Accuracy>,
-    alerts: TableWriter<Alert>,
+    tables: Vec<Box<dyn Table>>,
+    /// Each input's table (an index into `tables`), found once when the run starts.
+    routes: Vec<Option<usize>>,
 }
 
 impl ParquetSink {
     fn deadline(&self) -> Instant {
-        [
-            self.positions.deadline(),
-            self.windows.deadline(),
-            self.predictions.deadline(),
-            self.scores.deadline(),
-            self.errors.deadline(),
-            self.accuracy.deadline(),
-            self.alerts.deadline(),
-        ]
-        .into_iter()
-        .flatten()
-        .min()
-        .unwrap_or_else(|| Instant::now() + Duration::from_secs(3600))
+        self.tables
+            .iter()
+            .filter_map(|t| t.deadline())
+            .min()
+            .unwrap_or_else(|| Instant::now() + Duration::from_secs(3600))
     }
 
     fn on_time(&mut self, now: Instant) -> Result<(), WriteError> {
-        self.positions.on_time(now)?;
-        self.windows.on_time(now)?;
-        self.predictions.on_time(now)?;
-        self.scores.on_time(now)?;
-        self.errors.on_time(now)?;
-        self.accuracy.on_time(now)?;
-        self.alerts.on_time(now)
+        for t in &mut self.tables {
+            t.on_time(now)?;
+        }
+        Ok(())
     }
 
     fn finish(&mut self) -> Result<(), WriteError> {
-        self.positions.finish()?;
-        self.windows.finish()?;
-        self.predictions.finish()?;
-        self.scores.finish()?;
-        self.errors.finish()?;
-        self.accuracy.finish()?;
-        self.alerts.finish()
+        for t in &mut self.tables {
+            t.finish()?;
+        }
+        Ok(())
+    }
+
+    fn route(&mut self, io: &Io, input: usize) -> Option<usize> {
+        while self.routes.len() <= input {
+            let i = self.routes.len();
+            let kind = io.input_topic(i).map(|t| t.message_kind());
+            self.routes
+                .push(kind.and_then(|k| Kind::ALL.iter().position(|a| *a == k)));
+        }
+        self.routes[input]
     }
 }
 
@@ -585,20 +601,6 @@ fn recover_one(journal_path: &Path, props: &WriterProperties) -> Result<Recovere
     })
 }
 
-fn decode_into<M: Data + Row>(
-    io: &mut Io,
-    w: &mut TableWriter<M>,
-    payload: Payload,
-) -> Result<(), WriteError> {
-    match payload.decode::<M>() {
-        Ok(m) => w.push(m),
-        Err(e) => {
-            io.drop_msg("malformed", e);
-            Ok(())
-        }
-    }
-}
-
 impl Component for ParquetSink {
     fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
         let result = (|| -> Result<(), WriteError> {
@@ -615,18 +617,11 @@ impl Component for ParquetSink {
                     continue;
                 }
                 match io.recv_until(deadline) {
-                    Recv::Msg(m) => match io.input_topic(m.input).cloned() {
-                        Some(Topic::Position) => decode_into(io, &mut self.positions, m.payload)?,
-                        Some(Topic::Window) => decode_into(io, &mut self.windows, m.payload)?,
-                        Some(Topic::Prediction { .. }) => {
-                            decode_into(io, &mut self.predictions, m.payload)?
+                    Recv::Msg(m) => {
+                        if let Some(t) = self.route(io, m.input) {
+                            self.tables[t].push(io, m.payload)?;
                         }
-                        Some(Topic::Score) => decode_into(io, &mut self.scores, m.payload)?,
-                        Some(Topic::Error { .. }) => decode_into(io, &mut self.errors, m.payload)?,
-                        Some(Topic::Accuracy) => decode_into(io, &mut self.accuracy, m.payload)?,
-                        Some(Topic::Alert) => decode_into(io, &mut self.alerts, m.payload)?,
-                        None => {}
-                    },
+                    }
                     Recv::Timeout => self.on_time(Instant::now())?,
                     Recv::End => return Ok(()),
                 }
@@ -636,16 +631,12 @@ impl Component for ParquetSink {
         let closed = self.finish();
         result?;
         closed?;
-        info!(
-            positions = self.positions.rows,
-            windows = self.windows.rows,
-            predictions = self.predictions.rows,
-            scores = self.scores.rows,
-            errors = self.errors.rows,
-            accuracy = self.accuracy.rows,
-            alerts = self.alerts.rows,
-            "parquet sink done"
-        );
+        let rows: Vec<String> = self
+            .tables
+            .iter()
+            .map(|t| format!("{}={}", t.name(), t.rows()))
+            .collect();
+        info!(rows = %rows.join(" "), "parquet sink done");
         Ok(())
     }
 }

@@ -167,6 +167,7 @@ impl NatnetConfig {
             cfg: self.clone(),
             decoder,
             bodies,
+            socket: None,
         })
     }
 }
@@ -175,6 +176,9 @@ pub struct NatnetSource {
     cfg: NatnetConfig,
     decoder: natnet::Decoder,
     bodies: BTreeMap<i32, String>,
+    /// A socket bound before the run (tests queue datagrams on it first); `None`: `run` binds
+    /// `listen`, so that building (`touchdown check`) opens no port.
+    socket: Option<UdpSocket>,
 }
 
 impl NatnetSource {
@@ -273,12 +277,15 @@ impl NatnetSource {
 }
 
 impl Component for NatnetSource {
-    fn run(self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
+    fn run(mut self: Box<Self>, io: &mut Io) -> Result<(), ComponentError> {
         let listen = self.cfg.listen;
         let net = |what: &'static str, addr: String| {
             move |source: std::io::Error| ComponentError::Net { what, addr, source }
         };
-        let sock = UdpSocket::bind(listen).map_err(net("bind udp", listen.to_string()))?;
+        let sock = match self.socket.take() {
+            Some(s) => s,
+            None => UdpSocket::bind(listen).map_err(net("bind udp", listen.to_string()))?,
+        };
         if let Some(group) = self.cfg.multicast {
             sock.join_multicast_v4(&group, &self.cfg.interface)
                 .map_err(net(
@@ -350,5 +357,70 @@ mod tests {
         let src = cfg.build(&cx).unwrap();
         // Motive y-up: x right, y up, z towards the viewer (south).
         assert_eq!(src.site_point([1.0, 2.0, 3.0]), [11.0, 17.0, 2.0]);
+    }
+
+    /// Five NatNet 4.1 frames as `tests/peers/natnet_sender.py --self-check` sent them (each
+    /// decoded by OptiTrack's natnetsdk before sending), captured from loopback: u32 length,
+    /// datagram. Rigid body 1 starts at (1, 2, 3) and moves +x at 1 m/s, body 9 is unmapped;
+    /// frame n is at n / 100 s.
+    fn captured_frames() -> Vec<Vec<u8>> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/natnet-4.1-frames.bin");
+        let bytes = std::fs::read(&path).unwrap();
+        let mut frames = Vec::new();
+        let mut rest = &bytes[..];
+        while !rest.is_empty() {
+            let (len, tail) = rest.split_at(4);
+            let n = u32::from_le_bytes(len.try_into().unwrap()) as usize;
+            frames.push(tail[..n].to_vec());
+            rest = &tail[n..];
+        }
+        frames
+    }
+
+    #[test]
+    fn frames_from_a_real_encoder_become_positions_over_the_memory_bus() {
+        let cfg: NatnetConfig = toml::from_str(
+            "version = \"4.1\"\nunmapped = \"drop\"\nidle_timeout = 0.3\n[bodies]\n\"1\" = \"uas1\"",
+        )
+        .unwrap();
+        let dir = std::path::Path::new(".");
+        let out = crate::bus::Topic::Position;
+        let cx = crate::component::harness::cx(
+            dir,
+            "natnet",
+            &[],
+            Some(&out),
+            crate::component::UpstreamDt::None,
+        );
+        let mut src = cfg.build(&cx).unwrap();
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let to = sock.local_addr().unwrap();
+        let sender = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let frames = captured_frames();
+        assert_eq!(frames.len(), 5);
+        // Queued in the bound socket before the source runs: nothing can be missed.
+        for f in &frames {
+            sender.send_to(f, to).unwrap();
+        }
+        // A frame cut short: decoded, refused, counted.
+        sender.send_to(&frames[0][..40], to).unwrap();
+        src.socket = Some(sock);
+        let driven =
+            crate::component::harness::drive(Box::new(src), "t", &[], Some(&out), 16).unwrap();
+        driven.assert_ran();
+        let got: Vec<Position> = driven.messages();
+        assert_eq!(got.len(), 5, "{got:?}");
+        for (n, p) in got.iter().enumerate() {
+            assert_eq!((p.vehicle.as_str(), p.seq), ("uas1", n as u64));
+            assert_eq!(p.t_ns, n as i64 * 10_000_000);
+            // y-up Motive (the default) to east-north-up: (x, -z, y).
+            let x = f64::from(1.0f32 + 0.01 * n as f32);
+            assert!((p.x - x).abs() < 1e-6, "{p:?}");
+            assert_eq!((p.y, p.z), (-3.0, 2.0), "{p:?}");
+        }
+        let dropped = &driven.counters.dropped;
+        assert_eq!(dropped.get("unknown_vehicle"), Some(&5), "{dropped:?}");
+        assert_eq!(dropped.get("malformed_frame"), Some(&1), "{dropped:?}");
     }
 }
