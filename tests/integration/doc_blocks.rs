@@ -268,3 +268,62 @@ fn ops_install_puts_a_working_touchdown_on_the_path() {
     };
     assert_eq!(version(&installed), version(&bin()));
 }
+
+/// docs/bus.md's schema commands as written, in a copy of the checkout's `schemas/`: the check
+/// passes on the committed files, the rewrite leaves them byte for byte, and a file changed by
+/// hand is named by the check, which then fails.
+#[test]
+fn the_schema_commands_of_the_bus_doc_run_as_written() {
+    let block = doc_block("docs/bus.md", "schemas");
+    let copy = tempfile::tempdir().unwrap();
+    let run = |line: &str| {
+        let words: Vec<&str> = line.split('#').next().unwrap().split_whitespace().collect();
+        assert_eq!(words[0], "touchdown", "{line}");
+        Command::new(bin())
+            .args(&words[1..])
+            .current_dir(copy.path())
+            .output()
+            .unwrap()
+    };
+    let committed = root().join("schemas");
+    let files = |d: &Path| -> Vec<(PathBuf, Vec<u8>)> {
+        let mut out = Vec::new();
+        for sub in ["parquet", "wire"] {
+            for e in std::fs::read_dir(d.join(sub)).unwrap() {
+                let p = e.unwrap().path();
+                out.push((
+                    p.strip_prefix(d).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+        out.sort();
+        out
+    };
+    for (rel, bytes) in files(&committed) {
+        let to = copy.path().join("schemas").join(rel);
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        std::fs::write(to, bytes).unwrap();
+    }
+    let lines: Vec<&str> = block.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 2, "{block}");
+    for line in &lines {
+        let out = run(line);
+        assert!(
+            out.status.success(),
+            "{line}: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    assert_eq!(files(&copy.path().join("schemas")), files(&committed));
+    // Drift is found and named.
+    let window = copy
+        .path()
+        .join("schemas/wire/touchdown.window.v2.schema.json");
+    std::fs::write(&window, "{}\n").unwrap();
+    let out = run(lines[0]);
+    assert!(!out.status.success(), "the check passed on a changed file");
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(said.contains("touchdown.window.v2.schema.json"), "{said}");
+}
