@@ -101,7 +101,15 @@ pub struct Iceoryx2Bus {
     /// One publisher port per topic in this process, shared by its producers and probes.
     ports: Mutex<HashMap<Topic, Arc<dyn Port>>>,
     stats: Mutex<Option<StatsPort>>,
+    /// Receipts of ends of stream this process's subscriptions sent, kept until `close`: a
+    /// sample lives in its publisher's memory, so a receipt whose publisher is dropped before
+    /// the producer has read it is lost (seen: a consumer that ended 13 ms after its producer,
+    /// the producer waiting out its 30-s drain for a receipt already sent).
+    receipts_sent: Arc<Mutex<Vec<ControlSender>>>,
 }
+
+/// How long `close` waits for producers to have read this process's receipts.
+const RECEIPT_LINGER: Duration = Duration::from_secs(2);
 
 struct StatsPort {
     publisher: Publisher<S, [u8], ()>,
@@ -135,6 +143,7 @@ impl Iceoryx2Bus {
             cfg: cfg.clone(),
             ports: Mutex::new(HashMap::new()),
             stats: Mutex::new(None),
+            receipts_sent: Arc::new(Mutex::new(Vec::new())),
         })
     }
 
@@ -219,6 +228,7 @@ impl Iceoryx2Bus {
             publisher,
             notifier,
             key: key.to_string(),
+            service,
         })
     }
 
@@ -329,6 +339,7 @@ impl Iceoryx2Bus {
             cfg: self.cfg.clone(),
             ports: Mutex::new(HashMap::new()),
             stats: Mutex::new(None),
+            receipts_sent: self.receipts_sent.clone(),
         }
     }
 
@@ -457,6 +468,7 @@ struct ControlSender {
     publisher: Publisher<S, Text, ()>,
     notifier: Notifier<S>,
     key: String,
+    service: publish_subscribe::PortFactory<S, Text, ()>,
 }
 
 impl ControlSender {
@@ -636,6 +648,17 @@ impl Subscription {
     }
 
     fn answer(&mut self, what: u8, producer: &str, key: &str) -> Result<(), BusError> {
+        if what == kind::END {
+            // Once per producer; kept by the bus until it closes (see `receipts_sent`).
+            let sender = self.bus.control_sender(key, false)?;
+            sender.send(&self.consumer)?;
+            self.bus
+                .receipts_sent
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(sender);
+            return Ok(());
+        }
         let slot = (what, producer.to_string());
         if !self.answers.contains_key(&slot) {
             // Answers may be overwritten (the producer probes again); receipts never are.
@@ -815,6 +838,20 @@ impl Bus for Iceoryx2Bus {
     fn close(&self) {
         self.ports.lock().unwrap_or_else(|e| e.into_inner()).clear();
         self.stats.lock().unwrap_or_else(|e| e.into_inner()).take();
+        // A producer drops its receipt subscriber once it has every receipt (or gave up):
+        // until then, or RECEIPT_LINGER, the receipts this process sent stay readable.
+        let sent =
+            std::mem::take(&mut *self.receipts_sent.lock().unwrap_or_else(|e| e.into_inner()));
+        let deadline = Instant::now() + RECEIPT_LINGER;
+        for r in &sent {
+            while r.service.dynamic_config().number_of_subscribers() > 0 {
+                if Instant::now() >= deadline {
+                    tracing::debug!(key = %r.key, "producer still reading receipts at close");
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
     }
 }
 

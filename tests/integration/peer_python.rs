@@ -169,9 +169,12 @@ fn python_client_hears_every_prediction_through_the_gateway_of_a_shared_memory_s
         .arg(root().join("tests/peers/zenoh_subscriber.py"))
         .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
         .args(["--key", &format!("touchdown/{site}/prediction/**")])
+        // The gateway waits for this client's receipt of every end of stream it forwards,
+        // the scores' too: an app it waits for subscribes to all it forwards.
+        .args(["--key", &format!("touchdown/{site}/score/**")])
         .arg("--schemas")
         .arg(root().join("schemas/wire"))
-        .args(["--until-ends", "cv,gmr,gan", "--timeout", "150"])
+        .args(["--until-ends", "cv,gmr,gan,score", "--timeout", "150"])
         .args(["--token", &format!("touchdown/{site}/health/pyclient")])
         .args([
             "--linger-while",

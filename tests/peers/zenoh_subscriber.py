@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import queue
 import sys
 import threading
 from pathlib import Path
@@ -33,7 +34,12 @@ import zenoh
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--connect", required=True)
-    ap.add_argument("--key", required=True)
+    ap.add_argument(
+        "--key",
+        required=True,
+        action="append",
+        help="key expression to subscribe to (repeatable)",
+    )
     ap.add_argument("--schemas", required=True, type=Path)
     ap.add_argument("--count", type=int, default=20)
     ap.add_argument("--timeout", type=float, default=60.0)
@@ -76,7 +82,9 @@ def main() -> int:
     ended: set[str] = set()
     try:
         with zenoh.open(conf) as session:
-            sub = session.declare_subscriber(a.key)
+            # Every key's samples into one queue, read in arrival order.
+            samples: queue.Queue[zenoh.Sample] = queue.Queue()
+            subs = [session.declare_subscriber(k, samples.put) for k in a.key]
             gone = threading.Event()
             if a.linger_while:
 
@@ -90,7 +98,8 @@ def main() -> int:
             token = session.liveliness().declare_token(a.token) if a.token else None
             if a.ready_file:
                 a.ready_file.write_text("subscribed\n")
-            for sample in sub:
+            while True:
+                sample = samples.get()
                 encoding = str(sample.encoding)
                 mime, _, schema_id = encoding.partition(";")
                 if mime != "application/json" or not schema_id:
@@ -123,6 +132,7 @@ def main() -> int:
                 gone.wait()
                 del watch
             del token
+            del subs
     except zenoh.ZError as e:
         # zenoh's close can time out on a TLS link; everything received is printed already.
         if "close" not in str(e):
