@@ -965,7 +965,16 @@ router = ["tcp/10.0.0.1:7447"]
         let e = problems(&bad);
         assert!(e.contains("type \"cv\" cannot produce score"), "{e}");
         let e = problems(&text("", "", "").replace("type = \"cv\"", "type = \"cvv\""));
-        let known = r#"unknown stage type "cvv" (known: ["window", "cv", "gmr", "gan", "score", "error", "accuracy", "surprise"])"#;
-        assert!(e.contains(known), "{e}");
+        // Every registered stage type is offered, in the registry's order.
+        let types: Vec<&str> = crate::stages::REGISTRY
+            .iter()
+            .map(|r| r.type_name)
+            .collect();
+        assert!(
+            types.starts_with(&["window", "cv", "gmr", "gan"]),
+            "{types:?}"
+        );
+        let known = format!(r#"unknown stage type "cvv" (known: {types:?})"#);
+        assert!(e.contains(&known), "{e}");
     }
 }

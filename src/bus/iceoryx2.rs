@@ -260,8 +260,9 @@ impl Iceoryx2Bus {
             Topic::Window => Arc::new(self.data_port::<WindowShm>(topic)?),
             Topic::Prediction { .. } => Arc::new(self.data_port::<PredictionShm>(topic)?),
             Topic::Score => Arc::new(self.data_port::<ScoreShm>(topic)?),
-            // Judgements and accuracy figures are few and for applications: zenoh carries them.
-            Topic::Error { .. } | Topic::Accuracy | Topic::Alert => {
+            // The other kinds (judgements, accuracy, alerts, conflicts) are few and for
+            // applications: zenoh carries them. A kind without a layout is refused by name.
+            _ => {
                 return Err(BusError::NoSharedMemory {
                     topic: topic.to_string(),
                 });
@@ -688,7 +689,7 @@ impl Bus for Iceoryx2Bus {
                 self.subscribe_typed::<PredictionShm>(topic, consumer, input, queue)
             }
             Topic::Score => self.subscribe_typed::<ScoreShm>(topic, consumer, input, queue),
-            Topic::Error { .. } | Topic::Accuracy | Topic::Alert => Err(BusError::NoSharedMemory {
+            _ => Err(BusError::NoSharedMemory {
                 topic: topic.to_string(),
             }),
         }

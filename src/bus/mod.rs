@@ -205,25 +205,22 @@ impl BusConfig {
 /// Errors of the bus.
 #[derive(Debug, Error)]
 pub enum BusError {
-    #[error("cannot open zenoh session: {source}")]
-    Open {
-        #[source]
-        source: BackendError,
-    },
+    // zenoh's own error is kept, typed, as `reason`, and written into the message: as a
+    // `#[source]` the terminal's error chain would print zenoh's chain a second and third time.
+    #[error("cannot open zenoh session: {reason}")]
+    Open { reason: BackendError },
     /// A value of the session's config that zenoh refused.
-    #[error("cannot open zenoh session: config {key} = {value}: {source}")]
+    #[error("cannot open zenoh session: config {key} = {value}: {reason}")]
     Config {
         key: String,
         value: String,
-        #[source]
-        source: BackendError,
+        reason: BackendError,
     },
     /// A zenoh JSON5 config file that cannot be loaded.
-    #[error("cannot open zenoh session: {path}: {source}")]
+    #[error("cannot open zenoh session: {path}: {reason}")]
     ConfigFile {
         path: std::path::PathBuf,
-        #[source]
-        source: BackendError,
+        reason: BackendError,
     },
     #[error(
         "cannot open zenoh session: certs = {certs} but no identity: set bus.identity, or run a host's share (--host)"
@@ -231,18 +228,16 @@ pub enum BusError {
     NoIdentity { certs: std::path::PathBuf },
     #[error("cannot open zenoh session: {path} is missing (make it with ops/zenoh/make-certs)")]
     MissingCredential { path: std::path::PathBuf },
-    #[error("cannot open zenoh session: {path}: {source}")]
+    #[error("cannot open zenoh session: {path}: {reason}")]
     PasswordFile {
         path: std::path::PathBuf,
-        #[source]
-        source: std::io::Error,
+        reason: std::io::Error,
     },
     /// zenoh refused the password (the value is never printed).
-    #[error("cannot open zenoh session: the password of {path}: {source}")]
+    #[error("cannot open zenoh session: the password of {path}: {reason}")]
     Password {
         path: std::path::PathBuf,
-        #[source]
-        source: BackendError,
+        reason: BackendError,
     },
     /// The backend's own error is kept as the source, its type intact.
     #[error("cannot declare {what} on {key}: {source}")]

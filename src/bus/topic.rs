@@ -54,6 +54,9 @@ pub enum Topic {
     Accuracy,
     /// Surprise alerts (stage `surprise`): `touchdown/<site>/alert/<vehicle>`.
     Alert,
+    /// Predicted losses of separation (stage `conflict`), keyed by the pair:
+    /// `touchdown/<site>/conflict/<vehicle_a>/<vehicle_b>`.
+    Conflict,
 }
 
 impl Topic {
@@ -67,6 +70,7 @@ impl Topic {
             Topic::Error { .. } => Kind::PredictionError,
             Topic::Accuracy => Kind::Accuracy,
             Topic::Alert => Kind::Alert,
+            Topic::Conflict => Kind::Conflict,
         }
     }
 
@@ -209,6 +213,7 @@ impl FromStr for Topic {
             None if s == "score" => Ok(Topic::Score),
             None if s == "accuracy" => Ok(Topic::Accuracy),
             None if s == "alert" => Ok(Topic::Alert),
+            None if s == "conflict" => Ok(Topic::Conflict),
             Some(("prediction", model)) => {
                 validate_id("model", model)?;
                 Ok(Topic::Prediction {
@@ -222,7 +227,7 @@ impl FromStr for Topic {
                 })
             }
             _ => Err(bad(
-                "expected position, window, prediction/<model>, score, error/<model>, accuracy or alert",
+                "expected position, window, prediction/<model>, score, error/<model>, accuracy, alert or conflict",
             )),
         }
     }

@@ -52,10 +52,10 @@ impl ZenohBus {
             Mode::Client => "\"client\"",
         };
         let set = |c: &mut Config, k: &str, v: String| {
-            c.insert_json5(k, &v).map_err(|source| BusError::Config {
+            c.insert_json5(k, &v).map_err(|reason| BusError::Config {
                 key: k.to_string(),
                 value: v.clone(),
-                source,
+                reason,
             })
         };
         set(&mut c, "mode", mode.to_string())?;
@@ -77,7 +77,7 @@ impl ZenohBus {
         }
         let session = zenoh::open(c)
             .wait()
-            .map_err(|source| BusError::Open { source })?;
+            .map_err(|reason| BusError::Open { reason })?;
         Ok(Self {
             session,
             site: site.to_string(),
@@ -112,10 +112,10 @@ fn secure(c: &mut Config, dir: &std::path::Path, identity: Option<&str>) -> Resu
     };
     let quoted = |p: &std::path::Path| json_string(&p.display().to_string());
     let set = |c: &mut Config, k: &str, v: String| {
-        c.insert_json5(k, &v).map_err(|source| BusError::Config {
+        c.insert_json5(k, &v).map_err(|reason| BusError::Config {
             key: k.to_string(),
             value: v.clone(),
-            source,
+            reason,
         })
     };
     let ca = file("ca.pem".into());
@@ -130,9 +130,9 @@ fn secure(c: &mut Config, dir: &std::path::Path, identity: Option<&str>) -> Resu
     }
     let pw = file(format!("{id}.password"));
     must_exist(&pw)?;
-    let password = std::fs::read_to_string(&pw).map_err(|source| BusError::PasswordFile {
+    let password = std::fs::read_to_string(&pw).map_err(|reason| BusError::PasswordFile {
         path: pw.clone(),
-        source,
+        reason,
     })?;
     set(c, "transport/auth/usrpwd/user", json_string(id))?;
     // Not through `set`: its error would print the password.
@@ -140,9 +140,9 @@ fn secure(c: &mut Config, dir: &std::path::Path, identity: Option<&str>) -> Resu
         "transport/auth/usrpwd/password",
         &json_string(password.trim()),
     )
-    .map_err(|source| BusError::Password {
+    .map_err(|reason| BusError::Password {
         path: pw.clone(),
-        source,
+        reason,
     })?;
     Ok(())
 }
@@ -155,15 +155,15 @@ fn json_string(s: &str) -> String {
 /// this process: routes between clients as the stock router does. `listen`, if not empty,
 /// replaces the file's listen endpoints.
 pub fn open_router(config: &std::path::Path, listen: &[String]) -> Result<Session, BusError> {
-    let mut c = Config::from_file(config).map_err(|source| BusError::ConfigFile {
+    let mut c = Config::from_file(config).map_err(|reason| BusError::ConfigFile {
         path: config.to_path_buf(),
-        source,
+        reason,
     })?;
     let set = |c: &mut Config, k: &str, v: String| {
-        c.insert_json5(k, &v).map_err(|source| BusError::Config {
+        c.insert_json5(k, &v).map_err(|reason| BusError::Config {
             key: k.to_string(),
             value: v.clone(),
-            source,
+            reason,
         })
     };
     set(&mut c, "mode", "\"router\"".to_string())?;
@@ -172,7 +172,7 @@ pub fn open_router(config: &std::path::Path, listen: &[String]) -> Result<Sessio
     }
     zenoh::open(c)
         .wait()
-        .map_err(|source| BusError::Open { source })
+        .map_err(|reason| BusError::Open { reason })
 }
 
 fn json_list(items: &[String]) -> String {

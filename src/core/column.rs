@@ -154,6 +154,22 @@ impl Column for Option<f64> {
     }
 }
 
+/// A nullable integer (`null` for `None`).
+impl Column for Option<i64> {
+    fn fields(name: &str) -> Vec<Field> {
+        vec![Field::new(name, DataType::Int64, true)]
+    }
+    fn arrays(values: &[&Self]) -> Vec<ArrayRef> {
+        vec![Arc::new(Int64Array::from_iter(values.iter().map(|v| **v)))]
+    }
+    fn read(batch: &RecordBatch, name: &str) -> Result<Vec<Self>, ColumnError> {
+        let a = typed::<Int64Array>(batch, name, "int64")?;
+        Ok((0..batch.num_rows())
+            .map(|i| (!a.is_null(i)).then(|| a.value(i)))
+            .collect())
+    }
+}
+
 fn item() -> Arc<Field> {
     Arc::new(Field::new("item", DataType::Float64, false))
 }

@@ -11,3 +11,4 @@ pub mod stats;
 pub mod surprise;
 pub mod table;
 pub mod trajectory;
+pub mod wellclear;

@@ -479,6 +479,53 @@ impl Message for Alert {
     const SCHEMA: &'static str = "touchdown.alert.v1";
 }
 
+table! {
+    #[table(name = "conflict", version = 1, wall = assessed_ns)]
+    /// A pair of vehicles judged against the well-clear volume by one model (stage `conflict`),
+    /// on `touchdown/<site>/conflict/<vehicle_a>/<vehicle_b>` (`vehicle_a < vehicle_b`) when its
+    /// level changes, at most every `every` seconds while a conflict lasts, and at its end.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    pub struct Conflict {
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub site: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub vehicle_a: String,
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub vehicle_b: String,
+        /// Whose predictions were judged: `cv` (the DAIDALUS state projection) or a model with
+        /// samples.
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub model: String,
+        /// Vehicle time of the assessment, ns: the newer prediction's `t_last_ns`.
+        pub t_ns: i64,
+        /// Step of the predictions, s; step k is at `t_ns + (k + 1)·dt`.
+        #[schemars(extend("exclusiveMinimum" = 0))]
+        pub dt: f64,
+        /// Probability of a loss of separation within the horizon (0 or 1 for `cv`).
+        #[schemars(range(min = 0.0, max = 1.0))]
+        pub probability: f64,
+        /// Its standard error over the sample pairs (0 for `cv`).
+        #[schemars(range(min = 0.0))]
+        pub probability_se: f64,
+        /// Per step k = 1..10, the probability of a violation at that step.
+        pub per_step: Option<[f64; HORIZON]>,
+        /// Vehicle time of the first predicted violation (`cv`: of the projection, within the
+        /// lookahead; a sampled model: the first step whose probability reaches `p_alert`), ns.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pub t_violation_ns: Option<i64>,
+        /// `none`, or the name of the site's alert level it reached (e.g. `caution`, `warning`).
+        #[schemars(regex(pattern = ID_PATTERN))]
+        pub level: String,
+        /// Host wall-clock time of the assessment, ns.
+        pub assessed_ns: i64,
+    }
+}
+
+impl Message for Conflict {
+    const SCHEMA: &'static str = "touchdown.conflict.v1";
+}
+
 /// End of stream from one producer on one topic, published on the topic's root key.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -573,7 +620,8 @@ macro_rules! with_data_kinds {
             Score,
             PredictionError,
             Accuracy,
-            Alert
+            Alert,
+            Conflict
         }
     };
 }

@@ -8,10 +8,7 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 use super::message_tables::schema_json;
-use crate::core::msg::{
-    Accuracy, Alert, EndOfStream, Message, Position, Prediction, PredictionError, Probe, Score,
-    Stats, Window, with_data_kinds,
-};
+use crate::core::msg::{EndOfStream, Message, Probe, Stats, with_data_kinds};
 use crate::core::table::Row;
 
 /// One generated file: its path under `schemas/` and its text.
@@ -58,7 +55,10 @@ fn wire<M: Message>() -> SchemaFile {
 
 macro_rules! data_files {
     ($($kind:ident),* $(,)?) => {
-        vec![$(parquet::<$kind>(), wire::<$kind>(),)*]
+        vec![$(
+            parquet::<$crate::core::msg::$kind>(),
+            wire::<$crate::core::msg::$kind>(),
+        )*]
     };
 }
 
@@ -135,6 +135,7 @@ pub fn check(dir: &Path) -> Result<Drift, SchemaError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::msg::Window;
 
     fn committed() -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas")

@@ -27,10 +27,7 @@ use crate::bus::Payload;
 use crate::bus::Topic;
 use crate::component::spec::{Declare, Role, Spec};
 use crate::component::{BuildCx, BuildError, Component, ComponentError, Io, Recv};
-use crate::core::msg::{
-    Accuracy, Alert, Data, Kind, Position, Prediction, PredictionError, Score, Window,
-    with_data_kinds,
-};
+use crate::core::msg::{Data, Kind, with_data_kinds};
 use crate::formats::journal::{self, Journal};
 use crate::formats::message_tables::Row;
 
@@ -119,8 +116,8 @@ macro_rules! table_writers {
     ($($kind:ident),* $(,)?) => {
         |dir: &Path, sink: &str, props: &WriterProperties, cfg: &ParquetConfig| -> Vec<Box<dyn Table>> {
             vec![$(
-                Box::new(TableWriter::<$kind>::new(
-                    dir.join(<$kind as Row>::TABLE),
+                Box::new(TableWriter::<$crate::core::msg::$kind>::new(
+                    dir.join(<$crate::core::msg::$kind as Row>::TABLE),
                     sink.to_string(),
                     props.clone(),
                     cfg.clone(),
@@ -647,6 +644,7 @@ mod tests {
     use crate::component::UpstreamDt;
     use crate::component::harness::{self, drive};
     use crate::core::msg::{AnyMessage, HORIZON};
+    use crate::core::msg::{Position, Prediction, Score, Window};
     use crate::formats::message_tables::read_table;
 
     fn sink_cx(inputs: &[Topic]) -> BuildCx<'_> {

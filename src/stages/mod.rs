@@ -4,6 +4,7 @@
 //! capabilities there; [`REGISTRY`] lists them.
 
 pub mod accuracy;
+pub mod conflict;
 pub mod cv;
 pub mod error;
 pub mod gan;
@@ -25,4 +26,5 @@ pub const REGISTRY: &[Registration] = &[
     Registration::of::<error::ErrorConfig>(),
     Registration::of::<accuracy::AccuracyConfig>(),
     Registration::of::<surprise::SurpriseConfig>(),
+    Registration::of::<conflict::ConflictConfig>(),
 ];

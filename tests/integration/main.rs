@@ -6,6 +6,7 @@
 mod bad_input;
 mod bus;
 mod common;
+mod conflict_pipeline;
 mod demo_pipeline;
 mod deploy_systemd;
 mod deploy_vertiport;

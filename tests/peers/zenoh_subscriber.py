@@ -33,7 +33,10 @@ import zenoh
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--connect", required=True)
+    ap.add_argument("--connect", default="", help="endpoint to connect to")
+    ap.add_argument(
+        "--listen", default="", help="endpoint to listen on instead (the pipeline connects)"
+    )
     ap.add_argument(
         "--key",
         required=True,
@@ -42,6 +45,11 @@ def main() -> int:
     )
     ap.add_argument("--schemas", required=True, type=Path)
     ap.add_argument("--count", type=int, default=20)
+    ap.add_argument(
+        "--schema",
+        default="touchdown.prediction.v1",
+        help="the messages counted and printed (the others are validated only)",
+    )
     ap.add_argument("--timeout", type=float, default=60.0)
     ap.add_argument("--until-ends", default="", help="comma-separated producer ids")
     ap.add_argument("--token", default="", help="touchdown/<site>/health/<id> to declare")
@@ -67,7 +75,7 @@ def main() -> int:
     conf = zenoh.Config()
     # A client of a secured router; a peer of the pipeline's processes otherwise.
     conf.insert_json5("mode", '"client"' if a.user else '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
+    conf.insert_json5("connect/endpoints", json.dumps([a.connect] if a.connect else []))
     if a.ca:
         conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(a.ca)))
     if a.user and a.password_file:
@@ -76,7 +84,7 @@ def main() -> int:
             "transport/auth/usrpwd",
             json.dumps({"user": a.user, "password": password}),
         )
-    conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("listen/endpoints", json.dumps([a.listen] if a.listen else []))
     conf.insert_json5("scouting/multicast/enabled", "false")
     got = 0
     ended: set[str] = set()
@@ -115,7 +123,7 @@ def main() -> int:
                     if until_ends and until_ends <= ended:
                         break
                     continue
-                if schema_id != "touchdown.prediction.v1":
+                if schema_id != a.schema:
                     continue
                 got += 1
                 if until_ends:
