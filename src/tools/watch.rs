@@ -20,7 +20,7 @@ use zenoh::Wait;
 use crate::bus::topic::{PREFIX, stats_all};
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{BusConfig, BusError, Mode, Topic};
-use crate::core::msg::{Accuracy, Alert, Message, Position, Stats};
+use crate::core::msg::{Accuracy, Alert, Conflict, Message, Position, Stats};
 
 /// Rates are over this last stretch of time.
 const RATE_WINDOW: Duration = Duration::from_secs(5);
@@ -54,6 +54,9 @@ pub struct Seen {
     alerts: std::collections::VecDeque<Alert>,
     /// Alerts heard in all.
     alerts_heard: u64,
+    /// Each (model, pair)'s latest conflict message from stage `conflict`: those not at `none`
+    /// last now.
+    conflicts: BTreeMap<(String, String, String), Conflict>,
     /// Samples on watched keys that did not decode.
     pub undecoded: u64,
 }
@@ -106,6 +109,8 @@ pub struct Snapshot {
     /// The latest alerts (at most [`ALERTS_KEPT`]), newest first, and how many were heard.
     pub alerts: Vec<Alert>,
     pub alerts_heard: u64,
+    /// The conflicts that last now (a pair's latest message not at `none`), by model and pair.
+    pub conflicts: Vec<Conflict>,
     pub undecoded: u64,
 }
 
@@ -139,6 +144,11 @@ impl Seen {
         while self.alerts.len() > ALERTS_KEPT {
             self.alerts.pop_front();
         }
+    }
+
+    fn conflict(&mut self, c: Conflict) {
+        let key = (c.model.clone(), c.vehicle_a.clone(), c.vehicle_b.clone());
+        self.conflicts.insert(key, c);
     }
 
     fn stats(&mut self, s: Stats, now: Instant) {
@@ -257,6 +267,12 @@ impl Seen {
             accuracy: self.accuracy.values().cloned().collect(),
             alerts: self.alerts.iter().rev().cloned().collect(),
             alerts_heard: self.alerts_heard,
+            conflicts: self
+                .conflicts
+                .values()
+                .filter(|c| c.level != "none")
+                .cloned()
+                .collect(),
             undecoded: self.undecoded,
         }
     }
@@ -366,6 +382,17 @@ impl Watch {
                 format!("{}/*", Topic::Alert.root(site)),
                 Box::new(move |s| match Alert::decode(&s.payload().to_bytes()) {
                     Ok(a) => lock(&seen).alert(a),
+                    Err(_) => lock(&seen).undecoded += 1,
+                }),
+            )?);
+        }
+        {
+            let seen = seen.clone();
+            // One key per pair (`conflict/<a>/<b>`); its root carries end of stream only.
+            subs.push(declare(
+                format!("{}/*/*", Topic::Conflict.root(site)),
+                Box::new(move |s| match Conflict::decode(&s.payload().to_bytes()) {
+                    Ok(c) => lock(&seen).conflict(c),
                     Err(_) => lock(&seen).undecoded += 1,
                 }),
             )?);
@@ -506,6 +533,30 @@ pub fn render(s: &Snapshot) -> String {
             );
         }
     }
+    if !s.conflicts.is_empty() {
+        let _ = writeln!(
+            out,
+            "\n{} conflicts now:\n{:<16} {:<16} {:<8} {:<10} {:>11} {:>14}",
+            s.conflicts.len(),
+            "vehicle a",
+            "vehicle b",
+            "model",
+            "level",
+            "probability",
+            "violation at"
+        );
+        for c in &s.conflicts {
+            let at = c
+                .t_violation_ns
+                .map(|t| format!("{:.2}s", t as f64 / 1e9))
+                .unwrap_or_else(|| "-".into());
+            let _ = writeln!(
+                out,
+                "{:<16} {:<16} {:<8} {:<10} {:>11.3} {:>14}",
+                c.vehicle_a, c.vehicle_b, c.model, c.level, c.probability, at
+            );
+        }
+    }
     for m in &s.missing {
         let _ = writeln!(
             out,
@@ -631,6 +682,32 @@ mod tests {
             shown.contains("12 alerts") && shown.contains("uas7") && shown.contains("0.0042"),
             "{shown}"
         );
+        // A conflict lasts until its pair's latest message is at `none`.
+        let conflict = |b: &str, level: &str| Conflict {
+            site: "s".into(),
+            vehicle_a: "uas7".into(),
+            vehicle_b: b.into(),
+            model: "cv".into(),
+            t_ns: 1_000_000_000,
+            dt: 0.1,
+            probability: 1.0,
+            probability_se: 0.0,
+            per_step: Some([1.0; 10]),
+            t_violation_ns: Some(1_820_000_000),
+            level: level.into(),
+            assessed_ns: 0,
+        };
+        seen.conflict(conflict("uas8", "caution"));
+        seen.conflict(conflict("uas9", "warning"));
+        seen.conflict(conflict("uas8", "none"));
+        let now = seen.snapshot("s", t0 + Duration::from_secs(1));
+        assert_eq!(now.conflicts.len(), 1, "{:?}", now.conflicts);
+        let shown = render(&now);
+        assert!(
+            shown.contains("1 conflicts now") && shown.contains("uas9") && shown.contains("1.82s"),
+            "{shown}"
+        );
+        assert!(!shown.contains("uas8"), "{shown}");
         assert_eq!(s.vehicles.len(), 2);
         // The latest figure of each span, shown with the model's live ADE.
         assert_eq!(s.accuracy.len(), 2);
