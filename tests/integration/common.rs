@@ -64,12 +64,27 @@ pub fn python() -> PathBuf {
 }
 
 /// A TCP port free on 127.0.0.1 right now.
+/// A loopback port free for TCP and UDP now, below the kernel's ephemeral range (32768–60999
+/// here). A port the kernel picked for `bind(…:0)` is handed out again as the source port of
+/// outgoing connections: seen twice in the suite, a stage's listener then failed with "Address
+/// already in use" and its consumers waited 30 s for it.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    use std::sync::atomic::{AtomicU16, Ordering};
+    const LOW: u16 = 20_000;
+    const SPAN: u16 = 12_000;
+    // Each test process starts at its own place (by pid) and walks on.
+    static NEXT: AtomicU16 = AtomicU16::new(0);
+    let start = (std::process::id() % u32::from(SPAN)) as u16;
+    for _ in 0..SPAN {
+        let i = NEXT.fetch_add(1, Ordering::Relaxed);
+        let port = LOW + (start.wrapping_add(i.wrapping_mul(7919))) % SPAN;
+        let tcp = std::net::TcpListener::bind(("127.0.0.1", port));
+        let udp = std::net::UdpSocket::bind(("127.0.0.1", port));
+        if tcp.is_ok() && udp.is_ok() {
+            return port;
+        }
+    }
+    panic!("no free loopback port in {LOW}..{}", LOW + SPAN)
 }
 
 pub fn set(s: &str) -> Override {
