@@ -328,11 +328,11 @@ impl Column for Outcome {
         )]
     }
     fn read(batch: &RecordBatch, name: &str) -> Result<Vec<Self>, ColumnError> {
-        String::read(batch, name)?
-            .into_iter()
-            .enumerate()
-            .map(|(i, o)| {
-                Outcome::parse(&o)
+        let a = super::column::typed::<arrow_array::StringArray>(batch, name, "utf8")?;
+        (0..batch.num_rows())
+            .map(|i| {
+                let o = a.value(i);
+                Outcome::parse(o)
                     .ok_or_else(|| ColumnError::value(i, name, format!("{o:?} is no outcome")))
             })
             .collect()

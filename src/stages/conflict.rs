@@ -452,7 +452,7 @@ impl ConflictStage {
     }
 
     /// Stores a prediction and judges its vehicle with every near one; the messages to send.
-    fn update(&mut self, io: &mut Io, p: Prediction) -> Vec<Conflict> {
+    fn update(&mut self, io: &mut Io, mut p: Prediction) -> Vec<Conflict> {
         if p.site != self.site {
             io.drop_msg(
                 "other_site",
@@ -460,8 +460,9 @@ impl ConflictStage {
             );
             return Vec::new();
         }
-        let clouds = match &p.samples {
-            Some(s) if !s.is_empty() => s.clone(),
+        // The samples are moved, not copied: K × 30 numbers a prediction.
+        let clouds = match p.samples.take() {
+            Some(s) if !s.is_empty() => s,
             _ => vec![p.points],
         };
         let finite = p.dt.is_finite()
@@ -576,9 +577,7 @@ impl ConflictStage {
                     self.cfg.search_step,
                 )
             } else {
-                let mut j = judge_samples(&self.volume, &me.clouds, &theirs, me.dt);
-                j.first = None;
-                j
+                judge_samples(&self.volume, &me.clouds, &theirs, me.dt)
             };
             let level = self.level(&j, me.dt);
             let t_violation_ns = match j.first {
