@@ -17,6 +17,7 @@ use crate::analysis::perturb::{Kind, Perturbation};
 use crate::core::msg::{HORIZON, Point};
 use crate::core::resample::secs_to_ns;
 use crate::core::sampling::Design;
+use crate::core::stats::{quantile, ratio_se};
 use crate::core::surprise::{Reference, Tail, energy_ratio};
 use crate::core::trajectory::{Trajectory, split};
 use crate::formats::flight_log::LoggedFlight;
@@ -151,29 +152,10 @@ pub struct AlertsConfig {
     pub per_flight: usize,
 }
 
-/// Clustered standard error of a rate whose cases are grouped by flight.
+/// Clustered standard error of a rate whose cases (`.0`, of which `.1` hit) are grouped by flight.
 fn clustered_se(groups: &[(usize, usize)]) -> f64 {
-    let n: usize = groups.iter().map(|g| g.0).sum();
-    let hits: usize = groups.iter().map(|g| g.1).sum();
-    let g = groups.len();
-    if g < 2 || n == 0 {
-        return f64::NAN;
-    }
-    let p = hits as f64 / n as f64;
-    let ss: f64 = groups
-        .iter()
-        .map(|(m, h)| (*h as f64 - p * *m as f64).powi(2))
-        .sum();
-    (ss / (n as f64).powi(2) * g as f64 / (g - 1) as f64).sqrt()
-}
-
-fn quantile(v: &mut [f64], q: f64) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
-    Some(v[i])
+    let g: Vec<(f64, f64)> = groups.iter().map(|&(n, h)| (n as f64, h as f64)).collect();
+    ratio_se(&g)
 }
 
 /// False alarms on `flights` as logged, and detection of each kind of `kinds` placed at

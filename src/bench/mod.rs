@@ -3,6 +3,7 @@
 //! arguments; processes they start are the `touchdown` binary they are given.
 
 pub mod bus;
+pub mod conflict;
 pub mod mavlink;
 pub mod pipeline;
 pub mod slow_client;

@@ -138,6 +138,11 @@ pub enum Command {
         #[command(subcommand)]
         what: FlightsCommand,
     },
+    /// Conflict alerts against a known truth.
+    Conflicts {
+        #[command(subcommand)]
+        what: ConflictsCommand,
+    },
     /// Play recorded flights as live MAVLink aircraft over UDP (one system id per flight).
     Mavsim(MavsimArgs),
     /// The wiring monitor: every vehicle arriving on a site and every component's counters.
@@ -371,6 +376,23 @@ pub enum FitCommand {
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// The conflict stage's cost with its spatial grid beside all pairs, on simulated fleets
+    /// dense (a 300-m square, a busy vertiport) and sparse (20 km, a city): µs a vehicle
+    /// update, pairs judged a second, cores.
+    Conflict {
+        #[arg(long, value_delimiter = ',', default_value = "10,100,1000")]
+        vehicles: Vec<usize>,
+        /// Samples a prediction (K; pairs of vehicles judge K×K sample pairs).
+        #[arg(long, default_value_t = 20)]
+        samples: usize,
+        /// Timed rounds (every vehicle updated once a round), after one untimed.
+        #[arg(long, default_value_t = 5)]
+        rounds: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Window-to-prediction latency between two processes on one host (a real cv stage
     /// process), iceoryx2 beside zenoh in one run: idle CPU of the waiting stage, each paced
     /// load (vehicles windowing at 10 Hz), and a flood (the largest rate without loss).
@@ -538,6 +560,36 @@ pub enum BenchCommand {
 }
 
 #[derive(Debug, Subcommand)]
+pub enum ConflictsCommand {
+    /// Run a conflict pipeline on a log of encounters and score each model's alerts against
+    /// the truth of its recorded tracks: recall, lead time, false alerts per vehicle-hour, with
+    /// standard errors over scenarios, paired against cv, and the curve over p_alert (cv: over
+    /// a buffer on DTHR and ZTHR).
+    Eval {
+        /// The log (`touchdown flights pair`'s output); its `.scenarios.csv` beside it groups
+        /// the vehicles into scenarios.
+        log: PathBuf,
+        #[arg(long, default_value = "pipelines/conflict.toml")]
+        pipeline: PathBuf,
+        /// Where the run's Parquet record goes (emptied first).
+        #[arg(long, default_value = "out/conflicts-eval")]
+        out: PathBuf,
+        /// Score this existing record instead of running the pipeline.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Truth's time step, s.
+        #[arg(long, default_value_t = 0.05)]
+        truth_dt: f64,
+        /// Leave out the curve (the stage re-driven over each knob).
+        #[arg(long)]
+        no_curve: bool,
+        /// Also write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
 pub enum FlightsCommand {
     /// Copy some flights of a flight log (CSV or Parquet) into a zstd Parquet flight log.
     Extract {
@@ -567,6 +619,32 @@ pub enum FlightsCommand {
         /// Horizontal direction of a gust or jump, degrees from east toward north.
         #[arg(long, default_value_t = 0.0)]
         heading: f64,
+        #[arg(long)]
+        output: PathBuf,
+    },
+    /// Write a log of encounters built from recorded flights (two a scenario, each far from the
+    /// others, on one log clock from 0): head-on, crossing and overtaking in turn, losses of
+    /// separation and near misses in turn; and beside it a CSV of what each scenario planned and
+    /// what its recorded tracks truly did.
+    Pair {
+        /// Flight logs to take flights from. Repeatable.
+        #[arg(long = "input", required = true)]
+        inputs: Vec<PathBuf>,
+        /// Flights not to use, comma-separated.
+        #[arg(long, value_delimiter = ',')]
+        exclude_flights: Vec<String>,
+        #[arg(long, default_value_t = 12)]
+        count: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The pipeline whose `conflict` stage's well-clear volume plans the misses and judges
+        /// the truth.
+        #[arg(long, default_value = "pipelines/conflict.toml")]
+        pipeline: PathBuf,
+        /// Truth's time step, s.
+        #[arg(long, default_value_t = 0.05)]
+        truth_dt: f64,
+        /// The log (Parquet); the scenarios go to the same name with `.scenarios.csv`.
         #[arg(long)]
         output: PathBuf,
     },

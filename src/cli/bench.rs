@@ -109,7 +109,63 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             repeat,
             python,
         } => bench_gmr(&model, &data, &batch, repeat, python.as_deref()),
+        BenchCommand::Conflict {
+            vehicles,
+            samples,
+            rounds,
+            seed,
+            json,
+        } => bench_conflict(&vehicles, samples, rounds, seed, json.as_deref()),
     }
+}
+
+fn bench_conflict(
+    vehicles: &[usize],
+    samples: usize,
+    rounds: usize,
+    seed: u64,
+    json: Option<&Path>,
+) -> Result<()> {
+    println!(
+        "conflict stage, {samples} samples a prediction, median of {rounds} rounds (every vehicle updated once a round), grid beside all pairs in one run\n"
+    );
+    println!(
+        "| layout | vehicles | index | µs a vehicle update | pairs judged/s | cores | pairs judged | culled | messages | all pairs ÷ grid |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    let f = touchdown::bench::conflict::run(
+        vehicles,
+        &[("dense 300 m", 300.0), ("sparse 20 km", 20_000.0)],
+        samples,
+        rounds,
+        seed,
+    );
+    for pair in f.chunks(2) {
+        let ratio = pair[1].us_per_update / pair[0].us_per_update;
+        for (i, r) in pair.iter().enumerate() {
+            println!(
+                "| {} | {} | {} | {:.1} | {:.0} | {:.2} | {} | {} | {} | {} |",
+                r.layout,
+                r.vehicles,
+                r.index,
+                r.us_per_update,
+                r.pairs_per_s,
+                r.cores,
+                r.judged,
+                r.culled,
+                r.messages,
+                if i == 0 {
+                    format!("{ratio:.1}")
+                } else {
+                    String::new()
+                }
+            );
+        }
+    }
+    if let Some(j) = json {
+        std::fs::write(j, serde_json::to_string_pretty(&f)?)?;
+    }
+    Ok(())
 }
 
 fn bench_soak(b: touchdown::bench::soak::SoakBench, json: Option<&Path>) -> Result<()> {

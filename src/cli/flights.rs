@@ -31,6 +31,46 @@ pub fn execute(what: FlightsCommand) -> Result<()> {
             );
             Ok(())
         }
+        FlightsCommand::Pair {
+            inputs,
+            exclude_flights,
+            count,
+            seed,
+            pipeline,
+            truth_dt,
+            output,
+        } => {
+            let mut all = Vec::new();
+            for input in &inputs {
+                all.extend(touchdown::formats::flight_log::read_flights(input, &[])?.flights);
+            }
+            all.retain(|f| !exclude_flights.contains(&f.id));
+            let cfg = super::conflicts::conflict_config(&pipeline)?;
+            let spec = touchdown::analysis::encounter::PairSpec {
+                count,
+                seed,
+                dthr: cfg.dthr,
+                zthr: cfg.zthr,
+                ..Default::default()
+            };
+            let (log, scenarios) = touchdown::analysis::encounter::pair(&all, &spec)?;
+            touchdown::formats::flight_log::write_flights_parquet(&output, &log)?;
+            let truth = touchdown::analysis::encounter::truth(&log, &cfg.volume(), truth_dt);
+            let csv = super::conflicts::scenarios_path(&output);
+            std::fs::write(
+                &csv,
+                touchdown::analysis::encounter::scenarios_csv(&scenarios, &truth),
+            )?;
+            let losses = scenarios.iter().filter(|s| s.planned_loss).count();
+            println!(
+                "wrote {} scenarios ({losses} planned losses, {} conflicts in the recorded tracks) to {} and {}",
+                scenarios.len(),
+                truth.len(),
+                output.display(),
+                csv.display()
+            );
+            Ok(())
+        }
         FlightsCommand::Simulate {
             kind,
             count,

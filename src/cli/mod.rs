@@ -5,6 +5,7 @@ mod args;
 mod bench;
 mod calibrate;
 mod check;
+mod conflicts;
 mod eval;
 mod fit;
 mod flights;
@@ -60,6 +61,7 @@ pub fn execute(cli: Cli) -> Result<()> {
         },
         Command::Bench { what } => bench::execute(what),
         Command::Flights { what } => flights::execute(what),
+        Command::Conflicts { what } => conflicts::execute(what),
         Command::Mavsim(args) => mavsim::execute(args),
         Command::Watch(args) => watch::execute(args),
         Command::Router { config, listen } => router::execute(&config, &listen),

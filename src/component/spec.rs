@@ -42,7 +42,7 @@ impl Role {
 }
 
 /// A component type's typed config, as the pipeline checks and builds it.
-pub trait Spec: fmt::Debug + Send + Sync + 'static {
+pub trait Spec: std::any::Any + fmt::Debug + Send + Sync {
     /// Values the config refuses (each message names the key); empty when it is valid.
     fn problems(&self) -> Vec<String> {
         Vec::new()

@@ -112,7 +112,8 @@ impl Resampler {
     }
 }
 
-fn lerp(a: Point, b: Point, f: f64) -> Point {
+/// The point a share `f` of the way from `a` to `b`.
+pub fn lerp(a: Point, b: Point, f: f64) -> Point {
     [
         a[0] + (b[0] - a[0]) * f,
         a[1] + (b[1] - a[1]) * f,

@@ -40,6 +40,37 @@ pub fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
+/// Clustered standard error of a ratio estimate `Σ numerator / Σ denominator` whose cases come
+/// in groups `(denominator, numerator)` (a flight's windows, a scenario's conflicts): the
+/// groups are the independent units. NaN with fewer than two groups or nothing counted.
+pub fn ratio_se(groups: &[(f64, f64)]) -> f64 {
+    let n: f64 = groups.iter().map(|g| g.0).sum();
+    let hits: f64 = groups.iter().map(|g| g.1).sum();
+    let g = groups.len();
+    if g < 2 || n == 0.0 {
+        return f64::NAN;
+    }
+    let p = hits / n;
+    let ss: f64 = groups.iter().map(|(m, h)| (h - p * m).powi(2)).sum();
+    (ss / n.powi(2) * g as f64 / (g - 1) as f64).sqrt()
+}
+
+/// The `q`-quantile of `v` (the ⌈q·n⌉-th smallest; sorts `v`), or None when empty.
+pub fn quantile(v: &mut [f64], q: f64) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    Some(v[i])
+}
+
+/// Mean and its standard error (NaN below two values).
+pub fn mean_se(v: &[f64]) -> (f64, f64) {
+    let m = MeanStd::of(v);
+    (m.mean, m.std / (m.n as f64).sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

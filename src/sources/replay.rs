@@ -1,8 +1,11 @@
 //! Source `replay`: plays recorded flight logs as live positions.
 //!
-//! Each flight of the log (`flight_id,t,x,y,z`, CSV or Parquet) becomes one vehicle, and all
-//! flights start together: a sample is due `(t - t_first_of_its_flight) / speed` seconds after
-//! the start. `speed = 0` plays as fast as the pipeline takes them: publishing blocks under
+//! Each flight of the log (`flight_id,t,x,y,z`, CSV or Parquet) becomes one vehicle. On the
+//! flight clock (the default) all flights start together: a sample is due
+//! `(t - t_first_of_its_flight) / speed` seconds after the start. On the log clock
+//! (`clock = "log"`) every flight keeps its place on the log's own time line: a sample is due
+//! `(t - t_first_of_the_log) / speed`, so a flight that starts 12 s into the log starts 12 s
+//! after the first, and pairs of vehicles meet as they were recorded to. `speed = 0` plays as fast as the pipeline takes them: publishing blocks under
 //! back-pressure, so nothing is dropped. Vehicle time is the log's own `t`. Rows that cannot be
 //! read are dropped, counted and logged at load. At the end of the log, or on stop, the source
 //! ends and the runtime publishes end of stream.
@@ -36,6 +39,20 @@ pub struct ReplayConfig {
     /// Frame name put on every position.
     #[serde(default = "default_frame")]
     pub frame: String,
+    /// Which time line the flights are played on.
+    #[serde(default)]
+    pub clock: Clock,
+}
+
+/// The time line a replay plays its flights on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    /// Every flight starts at once, from its own first sample.
+    #[default]
+    Flight,
+    /// All flights on the log's common clock, from the log's first sample.
+    Log,
 }
 
 fn default_speed() -> f64 {
@@ -94,11 +111,19 @@ impl Component for Replay {
             io.add_drops(reason, *n);
         }
         let flights = &self.flights.flights;
-        // Merge flights by their time since their own first sample; within a flight, file order.
-        let t0: Vec<f64> = flights
+        // Merge flights by their time since their own first sample (or the log's, on its
+        // clock); within a flight, file order.
+        let firsts: Vec<f64> = flights
             .iter()
             .map(|f| f.samples.first().map(|s| s.0).unwrap_or(0.0))
             .collect();
+        let t0: Vec<f64> = match self.cfg.clock {
+            Clock::Flight => firsts,
+            Clock::Log => {
+                let first = firsts.iter().copied().fold(f64::INFINITY, f64::min);
+                vec![if first.is_finite() { first } else { 0.0 }; flights.len()]
+            }
+        };
         let due = |f: usize, i: usize| secs_to_ns(flights[f].samples[i].0 - t0[f]);
         let mut heap: BinaryHeap<Reverse<(i64, usize, usize)>> = flights
             .iter()
@@ -203,6 +228,65 @@ mod tests {
             "{:?}",
             d.counters.dropped
         );
+    }
+
+    /// Plays `log` with `extra` config lines over the in-memory bus; (vehicle, seq) in order
+    /// and the wall time taken.
+    fn play(log: &Path, extra: &str) -> (Vec<(String, u64)>, Duration) {
+        let cfg: ReplayConfig =
+            toml::from_str(&format!("path = {:?}\n{extra}", log.display().to_string())).unwrap();
+        let cx = cx(
+            Path::new("."),
+            "replay",
+            &[],
+            Some(&Topic::Position),
+            UpstreamDt::None,
+        );
+        let src = cfg.build(&cx).expect("build");
+        let start = Instant::now();
+        let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 1).unwrap();
+        let took = start.elapsed();
+        d.assert_ran();
+        let got = d
+            .messages::<Position>()
+            .into_iter()
+            .map(|p| (p.vehicle, p.seq))
+            .collect();
+        (got, took)
+    }
+
+    /// On the log clock a flight that starts 10 s into the log plays after the first flight's
+    /// rows before then (on the flight clock both start at once), and the pace is the log's:
+    /// at speed 100 its 10.2 s take at least 0.102 s.
+    #[test]
+    fn the_log_clock_keeps_each_flights_offset() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("f.csv");
+        std::fs::write(
+            &log,
+            "flight_id,t,x,y,z\nb,10.0,1,1,1\na,0.0,0,0,0\nb,10.2,2,2,2\na,0.1,3,3,3\na,10.1,4,4,4\n",
+        )
+        .unwrap();
+        let want = |v: &[(&str, u64)]| -> Vec<(String, u64)> {
+            v.iter().map(|(a, b)| (a.to_string(), *b)).collect()
+        };
+        let (flight, _) = play(&log, "speed = 0");
+        assert_eq!(
+            flight,
+            want(&[("b", 0), ("a", 0), ("a", 1), ("b", 1), ("a", 2)])
+        );
+        let (on_log, _) = play(&log, "speed = 0\nclock = \"log\"");
+        assert_eq!(
+            on_log,
+            want(&[("a", 0), ("a", 1), ("b", 0), ("a", 2), ("b", 1)])
+        );
+        let (paced, took) = play(&log, "speed = 100\nclock = \"log\"");
+        assert_eq!(paced, on_log);
+        assert!(took >= Duration::from_millis(102), "{took:?}");
+        let bad = toml::from_str::<ReplayConfig>("path = \"f.csv\"\nclock = \"wall\"")
+            .unwrap_err()
+            .to_string();
+        assert!(bad.contains("wall") && bad.contains("log"), "{bad}");
     }
 
     #[test]

@@ -145,7 +145,8 @@ impl Default for ConflictConfig {
 }
 
 impl ConflictConfig {
-    fn volume(&self) -> WellClear {
+    /// The well-clear volume these thresholds make.
+    pub fn volume(&self) -> WellClear {
         WellClear {
             dthr: self.dthr,
             tthr: self.tthr,
@@ -233,14 +234,7 @@ impl ConflictConfig {
                 why: p,
             });
         }
-        Ok(ConflictStage {
-            cfg: self.clone(),
-            volume: self.volume(),
-            site: cx.site.to_string(),
-            models: BTreeMap::new(),
-            pairs: HashMap::new(),
-            counts: Counts::default(),
-        })
+        Ok(ConflictStage::new(self.clone(), cx.site))
     }
 }
 
@@ -282,6 +276,21 @@ pub struct ConflictStage {
     models: BTreeMap<String, ModelState>,
     pairs: HashMap<(String, String, String), PairState>,
     counts: Counts,
+}
+
+/// A prediction the stage refused: its vehicle (when known), the reason, and what it was.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Refused {
+    pub vehicle: Option<String>,
+    pub reason: &'static str,
+    pub detail: String,
+}
+
+/// What one prediction gave: the messages to send and what was refused.
+#[derive(Debug, Default)]
+pub struct Update {
+    pub conflicts: Vec<Conflict>,
+    pub refused: Vec<Refused>,
 }
 
 /// One pair's judgement.
@@ -417,6 +426,24 @@ pub fn judge_projection(
 }
 
 impl ConflictStage {
+    /// A stage for `site` with a checked `cfg` (see [`Spec::problems`]); driven by [`Self::update`]
+    /// without a bus by the conflict evaluation and its benchmark.
+    pub fn new(cfg: ConflictConfig, site: &str) -> Self {
+        Self {
+            volume: cfg.volume(),
+            cfg,
+            site: site.to_string(),
+            models: BTreeMap::new(),
+            pairs: HashMap::new(),
+            counts: Counts::default(),
+        }
+    }
+
+    /// Pairs looked at, culled, stale and judged so far.
+    pub fn counts(&self) -> Counts {
+        self.counts
+    }
+
     fn cell(&self, p: Point) -> (i64, i64) {
         let c = self.cfg.cull_distance;
         ((p[0] / c).floor() as i64, (p[1] / c).floor() as i64)
@@ -451,14 +478,16 @@ impl ConflictStage {
         NONE.to_string()
     }
 
-    /// Stores a prediction and judges its vehicle with every near one; the messages to send.
-    fn update(&mut self, io: &mut Io, mut p: Prediction) -> Vec<Conflict> {
+    /// Stores a prediction and judges its vehicle with every near one.
+    pub fn update(&mut self, mut p: Prediction) -> Update {
+        let mut up = Update::default();
         if p.site != self.site {
-            io.drop_msg(
-                "other_site",
-                format!("prediction of {} from site {:?}", p.vehicle, p.site),
-            );
-            return Vec::new();
+            up.refused.push(Refused {
+                vehicle: None,
+                reason: "other_site",
+                detail: format!("prediction of {} from site {:?}", p.vehicle, p.site),
+            });
+            return up;
         }
         // The samples are moved, not copied: K × 30 numbers a prediction.
         let clouds = match p.samples.take() {
@@ -474,15 +503,15 @@ impl ConflictStage {
                 .flatten()
                 .all(|v| v.is_finite());
         if !finite {
-            io.drop_vehicle(
-                &p.vehicle,
-                "non_finite",
-                format!(
+            up.refused.push(Refused {
+                vehicle: Some(p.vehicle.clone()),
+                reason: "non_finite",
+                detail: format!(
                     "prediction {} of {} by {}",
                     p.window_seq, p.vehicle, p.model
                 ),
-            );
-            return Vec::new();
+            });
+            return up;
         }
         let cell = self.cell(p.points[0]);
         let max_lag = self.cfg.max_lag;
@@ -494,15 +523,15 @@ impl ConflictStage {
                 } else {
                     "out_of_order"
                 };
-                io.drop_vehicle(
-                    &p.vehicle,
+                up.refused.push(Refused {
+                    vehicle: Some(p.vehicle.clone()),
                     reason,
-                    format!(
+                    detail: format!(
                         "prediction {} at {} ns after one at {} ns",
                         p.window_seq, p.t_last_ns, old.t_last_ns
                     ),
-                );
-                return Vec::new();
+                });
+                return up;
             }
             let old_cell = old.cell;
             if let Some(set) = model.grid.get_mut(&old_cell) {
@@ -550,16 +579,16 @@ impl ConflictStage {
             judged.push((other, them));
         }
         if dt_mismatch {
-            io.drop_vehicle(
-                &p.vehicle,
-                "dt_mismatch",
-                format!(
+            up.refused.push(Refused {
+                vehicle: Some(p.vehicle.clone()),
+                reason: "dt_mismatch",
+                detail: format!(
                     "prediction {} of {} at dt = {} s beside others at another dt",
                     p.window_seq, p.vehicle, p.dt
                 ),
-            );
+            });
         }
-        let mut out = Vec::new();
+        let out = &mut up.conflicts;
         for (other, them) in judged {
             self.counts.judged += 1;
             let theirs: Vec<[Point; HORIZON]> = them
@@ -625,7 +654,7 @@ impl ConflictStage {
                 assessed_ns: now_ns(),
             });
         }
-        out
+        up
     }
 }
 
@@ -635,7 +664,14 @@ impl Component for ConflictStage {
             let Some(p) = io.decode::<Prediction>(m.payload) else {
                 continue;
             };
-            for c in self.update(io, p) {
+            let up = self.update(p);
+            for r in up.refused {
+                match &r.vehicle {
+                    Some(v) => io.drop_vehicle(v, r.reason, r.detail),
+                    None => io.drop_msg(r.reason, r.detail),
+                }
+            }
+            for c in up.conflicts {
                 io.publish(&format!("{}/{}", c.vehicle_a, c.vehicle_b), &c)?;
             }
         }
@@ -772,23 +808,12 @@ mod tests {
 
     #[test]
     fn the_grid_culls_pairs_that_are_far_apart() {
-        let cfg = ConflictConfig::default();
-        let cx_inputs = [Topic::Prediction { model: "cv".into() }];
-        let cx = cx(
-            Path::new("."),
-            "conflict",
-            &cx_inputs,
-            Some(&Topic::Conflict),
-            UpstreamDt::None,
-        );
-        let mut stage = cfg.build(&cx).unwrap();
-        // The counts are the stage's own: an Io without inputs or output is enough.
-        let (_tx, rx) = flume::bounded(1);
-        let (_stop, stop) = flume::bounded(1);
-        let mut io = crate::component::Io::new("conflict", "t", rx, stop, Vec::new(), None);
+        // The counts are the stage's own: no bus is needed to drive it.
+        let mut stage = ConflictStage::new(ConflictConfig::default(), "t");
         for seq in 0..5 {
             for (v, x) in [("a", 0.0), ("b", 3.0), ("far", 900.0)] {
-                stage.update(&mut io, linear("cv", v, seq, [x, 0.0, 5.0], [0.0; 3]));
+                let up = stage.update(linear("cv", v, seq, [x, 0.0, 5.0], [0.0; 3]));
+                assert!(up.refused.is_empty(), "{:?}", up.refused);
             }
         }
         let c = stage.counts;

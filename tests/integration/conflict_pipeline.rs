@@ -197,3 +197,103 @@ fn a_python_zenoh_client_decodes_the_conflicts_from_the_schemas_alone() {
         assert_eq!(&msg, row, "what the client decoded vs the Parquet row");
     }
 }
+
+/// The README's conflict commands as written, in a scratch directory laid out like a checkout
+/// (its `pipelines/conflict.toml`, the models and the demo's flights): pairs of the demo's
+/// flights with a known truth, the pipeline run on them (the 0.3-s GAN with 20 samples, GMR,
+/// cv), then the evaluation. Every model sent alerts, the GAN's predictions carry 20 samples,
+/// and the evaluation's counts hold together: reachable and unreachable conflicts add up to
+/// the truth, caught ones are at most the reachable, and each sampled model's curve catches no
+/// more as p_alert rises.
+#[test]
+fn the_readme_conflict_commands_run_and_score_against_the_truth() {
+    use std::process::Command;
+
+    use crate::common::{bin, doc_block, root};
+
+    let block = doc_block("README.md", "conflicts");
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("pipelines")).unwrap();
+    std::fs::copy(
+        root().join("pipelines/conflict.toml"),
+        dir.path().join("pipelines/conflict.toml"),
+    )
+    .unwrap();
+    for d in ["models", "data"] {
+        std::os::unix::fs::symlink(root().join(d), dir.path().join(d)).unwrap();
+    }
+    let mut said = String::new();
+    for line in block.lines().filter(|l| !l.trim().is_empty()) {
+        let words: Vec<&str> = line.split('#').next().unwrap().split_whitespace().collect();
+        assert_eq!(words[0], "touchdown", "{line}");
+        let out = Command::new(bin())
+            .args(&words[1..])
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{line}: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        said.push_str(&String::from_utf8_lossy(&out.stdout));
+    }
+    let record = dir.path().join("out/conflict");
+    let predictions: Vec<Prediction> = read_table(&record).unwrap();
+    let gan: Vec<&Prediction> = predictions.iter().filter(|p| p.model == "gan").collect();
+    assert!(!gan.is_empty());
+    assert!(
+        gan.iter()
+            .all(|p| p.dt == 0.3 && p.samples.as_ref().is_some_and(|s| s.len() == 20)),
+        "the GAN's predictions at 0.3 s with 20 samples"
+    );
+    let conflicts: Vec<Conflict> = read_table(&record).unwrap();
+    for m in ["cv", "gmr", "gan"] {
+        assert!(
+            conflicts.iter().any(|c| c.model == m && c.level != "none"),
+            "no alert from {m}"
+        );
+    }
+    // The evaluation again, on the record the run kept, as JSON.
+    let json = dir.path().join("eval.json");
+    let out = Command::new(bin())
+        .args([
+            "conflicts",
+            "eval",
+            "out/conflict-demo.parquet",
+            "--record",
+            "out/conflict",
+        ])
+        .arg("--json")
+        .arg(&json)
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let e: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let truth = e["truth_conflicts"].as_u64().unwrap();
+    assert!(truth > 0, "{e}");
+    for s in e["live"].as_array().unwrap() {
+        let n = |k: &str| s[k].as_u64().unwrap();
+        assert_eq!(n("reachable") + n("unreachable"), truth, "{s}");
+        assert!(n("caught") <= n("reachable"), "{s}");
+        assert!(n("false_alerts") <= n("alerts"), "{s}");
+    }
+    for m in ["gmr", "gan"] {
+        let caught: Vec<u64> = e["curve"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|s| s["model"] == m)
+            .map(|s| s["caught"].as_u64().unwrap())
+            .collect();
+        assert!(caught.len() > 2, "{m}: {e}");
+        assert!(caught.windows(2).all(|w| w[0] >= w[1]), "{m}: {caught:?}");
+    }
+    assert!(said.contains("caught / reachable"), "{said}");
+}
