@@ -50,6 +50,10 @@ pub struct Score {
     pub false_alerts: usize,
     pub false_per_hour: f64,
     pub false_per_hour_se: f64,
+    /// Seconds of alert with no conflict of the pair under way or due within the horizon
+    /// (an alert that lasts is counted for as long as it lasts; unlike counts of episodes,
+    /// this never falls as alerts grow), per vehicle-hour.
+    pub false_seconds_per_hour: f64,
     /// Conflicts that were reachable and not caught: `a/b@start`.
     pub missed: Vec<String>,
     /// Per scenario, caught and false alerts (for paired differences).
@@ -180,8 +184,22 @@ fn score_episodes(
             None => s.missed.push(format!("{}/{}@{:.2}", c.a, c.b, c.start)),
         }
     }
+    let mut false_seconds = 0.0;
     for ((a, b), list) in eps {
+        // Where an alert of this pair is right: from a horizon before each conflict to its end.
+        let mut right: Vec<(f64, f64)> = cx
+            .truth
+            .iter()
+            .filter(|c| &c.a == a && &c.b == b)
+            .map(|c| (c.start - horizon, c.end))
+            .collect();
+        right.sort_by(|x, y| x.0.total_cmp(&y.0));
         for (start, end) in list {
+            let covered: f64 = right
+                .iter()
+                .map(|(lo, hi)| (end.min(*hi) - start.max(*lo)).max(0.0))
+                .sum();
+            false_seconds += (end - start - covered).max(0.0);
             s.alerts += 1;
             let real = cx
                 .truth
@@ -212,6 +230,7 @@ fn score_episodes(
         .map(|(k, v)| (cx.hours.get(k).copied().unwrap_or(0.0), v.2))
         .collect();
     s.false_per_hour_se = ratio_se(&fgroups);
+    s.false_seconds_per_hour = false_seconds / hours;
     (s.lead_mean, s.lead_se) = mean_se(&leads);
     s.lead_median = quantile(&mut leads.clone(), 0.5);
     s.lead_p10 = quantile(&mut leads, 0.1);
@@ -353,10 +372,10 @@ pub fn markdown(e: &Evaluation) -> String {
         "{} conflicts in the truth, {} scenarios, {} vehicles, {:.3} vehicle-hours\n\n",
         e.truth_conflicts, e.scenarios, e.vehicles, e.vehicle_hours
     );
-    out.push_str("| model | caught / reachable | recall ± SE | unreachable | lead median (s) | lead p10 | lead mean ± SE | alerts | false | false / h ± SE |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    out.push_str("| model | caught / reachable | recall ± SE | unreachable | lead median (s) | lead p10 | lead mean ± SE | alerts | false | false / h ± SE | false alert s / h |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
     for s in &e.live {
         out.push_str(&format!(
-            "| {} | {}/{} | {:.3} ± {:.3} | {} | {} | {} | {:.2} ± {:.2} | {} | {} | {:.1} ± {:.1} |\n",
+            "| {} | {}/{} | {:.3} ± {:.3} | {} | {} | {} | {:.2} ± {:.2} | {} | {} | {:.1} ± {:.1} | {:.0} |\n",
             s.model,
             s.caught,
             s.reachable,
@@ -370,7 +389,8 @@ pub fn markdown(e: &Evaluation) -> String {
             s.alerts,
             s.false_alerts,
             s.false_per_hour,
-            s.false_per_hour_se
+            s.false_per_hour_se,
+            s.false_seconds_per_hour
         ));
     }
     if !e.paired.is_empty() {
@@ -388,10 +408,10 @@ pub fn markdown(e: &Evaluation) -> String {
         }
     }
     if !e.curve.is_empty() {
-        out.push_str("\nThe curve (the stage re-driven on the recorded predictions):\n\n| model | knob | value | caught / reachable | recall | lead median (s) | false | false / h |\n|---|---|---|---|---|---|---|---|\n");
+        out.push_str("\nThe curve (the stage re-driven on the recorded predictions):\n\n| model | knob | value | caught / reachable | recall | lead median (s) | false | false / h | false alert s / h |\n|---|---|---|---|---|---|---|---|---|\n");
         for s in &e.curve {
             out.push_str(&format!(
-                "| {} | {} | {} | {}/{} | {:.3} | {} | {} | {:.1} |\n",
+                "| {} | {} | {} | {}/{} | {:.3} | {} | {} | {:.1} | {:.0} |\n",
                 s.model,
                 s.knob,
                 s.value,
@@ -400,7 +420,8 @@ pub fn markdown(e: &Evaluation) -> String {
                 s.recall,
                 opt(s.lead_median),
                 s.false_alerts,
-                s.false_per_hour
+                s.false_per_hour,
+                s.false_seconds_per_hour
             ));
         }
     }
@@ -511,6 +532,14 @@ mod tests {
         assert_eq!(s.recall, 0.5);
         assert_eq!(s.lead_median, Some(1.5));
         assert!((s.false_per_hour - 2.0 / 0.04).abs() < 1e-9);
+        // False seconds: s1's [3, 4] (its conflict's horizon starts at 7) and s3's [5, 20];
+        // s0's [8.5, 11] lies inside [10 − 3, 10.5] but for its last 0.5 s.
+        let want = (1.0 + 15.0 + 0.5) / 0.04;
+        assert!(
+            (s.false_seconds_per_hour - want).abs() < 1e-6,
+            "{}",
+            s.false_seconds_per_hour
+        );
         assert_eq!(s.missed, vec!["s1a/s1b@10.00".to_string()]);
         // Recall over two scenarios with one case each: 1 and 0, clustered SE 0.5.
         assert!((s.recall_se - 0.5).abs() < 1e-12, "{}", s.recall_se);

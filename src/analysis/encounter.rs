@@ -562,6 +562,28 @@ mod tests {
         assert!(csv.contains("head-on") && csv.contains("overtake"), "{csv}");
     }
 
+    /// Every scenario is its own: no two take the same flight at the same instant.
+    #[test]
+    fn no_two_scenarios_are_the_same() {
+        let flights: Vec<LoggedFlight> = (0..5)
+            .map(|i| straight(&format!("f{i}"), 0.2 + 0.1 * i as f64, 30.0))
+            .collect();
+        let spec = PairSpec {
+            count: 30,
+            ..PairSpec::default()
+        };
+        let (_, scenarios) = pair(&flights, &spec).unwrap();
+        for (i, a) in scenarios.iter().enumerate() {
+            for b in &scenarios[i + 1..] {
+                assert!(
+                    (a.flight_a.as_str(), a.t_planned, a.planned_miss)
+                        != (b.flight_a.as_str(), b.t_planned, b.planned_miss),
+                    "{a:?} {b:?}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn too_few_or_short_flights_are_refused() {
         let e = pair(&[straight("f", 0.4, 20.0)], &PairSpec::default()).unwrap_err();

@@ -329,7 +329,59 @@ fn sub(a: Point, b: Point) -> Point {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
-/// The sampled judgement of two vehicles' clouds on common step times `dt` apart.
+/// Per step, a cloud's bounding box (`[min, max]` per axis) and its samples' largest
+/// horizontal and vertical speeds.
+struct Bounds {
+    lo: [Point; HORIZON],
+    hi: [Point; HORIZON],
+    speed_xy: [f64; HORIZON],
+    speed_z: [f64; HORIZON],
+}
+
+fn bounds(clouds: &[[Point; HORIZON]], vel: &[[Point; HORIZON]]) -> Bounds {
+    let mut b = Bounds {
+        lo: [[f64::INFINITY; 3]; HORIZON],
+        hi: [[f64::NEG_INFINITY; 3]; HORIZON],
+        speed_xy: [0.0; HORIZON],
+        speed_z: [0.0; HORIZON],
+    };
+    for (c, v) in clouds.iter().zip(vel) {
+        for k in 0..HORIZON {
+            for (i, x) in c[k].iter().enumerate() {
+                b.lo[k][i] = b.lo[k][i].min(*x);
+                b.hi[k][i] = b.hi[k][i].max(*x);
+            }
+            b.speed_xy[k] = b.speed_xy[k].max(v[k][0].hypot(v[k][1]));
+            b.speed_z[k] = b.speed_z[k].max(v[k][2].abs());
+        }
+    }
+    b
+}
+
+/// Whether no sample pair of two clouds can violate the volume at any step. A violation needs
+/// a horizontal distance r ≤ DTHR + TTHR·|v_xy| (|s| ≤ DTHR, or a modified tau
+/// (r² − DTHR²)/(−s·v) ≤ TTHR with −s·v ≤ r·|v|) and a vertical one ≤ ZTHR + TCOA·|v_z|, where
+/// the relative speeds are at most the sum of the two clouds' fastest samples; the boxes'
+/// gaps bound every pair's distances from below.
+fn cannot_violate(volume: &WellClear, a: &Bounds, b: &Bounds) -> bool {
+    (0..HORIZON).all(|k| {
+        let gap = |i: usize| {
+            (a.lo[k][i] - b.hi[k][i])
+                .max(b.lo[k][i] - a.hi[k][i])
+                .max(0.0)
+        };
+        let r = gap(0).hypot(gap(1));
+        let reach_xy = volume.dthr + volume.tthr * (a.speed_xy[k] + b.speed_xy[k]);
+        let reach_z = volume.zthr + volume.tcoa * (a.speed_z[k] + b.speed_z[k]);
+        // A hair of slack: rounding must never skip a pair on the boundary.
+        let beyond = |d: f64, reach: f64| d > reach * (1.0 + 1e-9) + 1e-12;
+        beyond(r, reach_xy) || beyond(gap(2), reach_z)
+    })
+}
+
+/// The sampled judgement of two vehicles' clouds on common step times `dt` apart. Pairs of
+/// clouds too far apart for any sample pair to violate skip the K×K loop (the same result:
+/// every figure 0).
 pub fn judge_samples(
     volume: &WellClear,
     a: &[[Point; HORIZON]],
@@ -338,6 +390,26 @@ pub fn judge_samples(
 ) -> Judged {
     let va: Vec<_> = a.iter().map(|c| velocities(c, dt)).collect();
     let vb: Vec<_> = b.iter().map(|c| velocities(c, dt)).collect();
+    if !a.is_empty() && !b.is_empty() && cannot_violate(volume, &bounds(a, &va), &bounds(b, &vb)) {
+        return Judged {
+            per_step: [0.0; HORIZON],
+            cumulative: [0.0; HORIZON],
+            probability: 0.0,
+            se: 0.0,
+            first: None,
+        };
+    }
+    judge_pairs(volume, a, b, &va, &vb)
+}
+
+/// Every sample pair judged at every step.
+fn judge_pairs(
+    volume: &WellClear,
+    a: &[[Point; HORIZON]],
+    b: &[[Point; HORIZON]],
+    va: &[[Point; HORIZON]],
+    vb: &[[Point; HORIZON]],
+) -> Judged {
     let mut per_step = [0.0; HORIZON];
     let mut first_at = [0.0; HORIZON];
     let mut row = vec![0.0; a.len()];
@@ -838,6 +910,32 @@ mod tests {
     }
 
     proptest! {
+        /// The bounds skip only pairs of clouds that cannot violate: with or without them, the
+        /// judgement is the same, for clouds placed anywhere from overlapping to far apart.
+        #[test]
+        fn the_bounds_skip_only_pairs_that_cannot_violate(
+            a in proptest::collection::vec(
+                (-3.0f64..3.0, -3.0f64..3.0, 0.0f64..2.0, -4.0f64..4.0, -4.0f64..4.0, -1.0f64..1.0), 1..5),
+            b in proptest::collection::vec(
+                (-3.0f64..3.0, -3.0f64..3.0, 0.0f64..2.0, -4.0f64..4.0, -4.0f64..4.0, -1.0f64..1.0), 1..5),
+            off in (-15.0f64..15.0, -15.0f64..15.0, -4.0f64..4.0),
+            tcoa in 0.0f64..2.0,
+        ) {
+            let vol = WellClear { tcoa, ..ConflictConfig::default().volume() };
+            let cloud = |s: &(f64, f64, f64, f64, f64, f64), o: (f64, f64, f64)| -> [Point; HORIZON] {
+                std::array::from_fn(|k| {
+                    let t = (k + 1) as f64 * DT;
+                    [s.0 + o.0 + s.3 * t, s.1 + o.1 + s.4 * t, s.2 + o.2 + s.5 * t]
+                })
+            };
+            let ca: Vec<_> = a.iter().map(|s| cloud(s, (0.0, 0.0, 0.0))).collect();
+            let cb: Vec<_> = b.iter().map(|s| cloud(s, off)).collect();
+            let va: Vec<_> = ca.iter().map(|c| velocities(c, DT)).collect();
+            let vb: Vec<_> = cb.iter().map(|c| velocities(c, DT)).collect();
+            let full = judge_pairs(&vol, &ca, &cb, &va, &vb);
+            prop_assert_eq!(judge_samples(&vol, &ca, &cb, DT), full);
+        }
+
         /// Identical sample sets inside the volume give 1; sets further apart than it give 0.
         #[test]
         fn identical_sets_inside_give_one_and_distant_sets_zero(

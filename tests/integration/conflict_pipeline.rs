@@ -285,15 +285,28 @@ fn the_readme_conflict_commands_run_and_score_against_the_truth() {
         assert!(n("false_alerts") <= n("alerts"), "{s}");
     }
     for m in ["gmr", "gan"] {
-        let caught: Vec<u64> = e["curve"]
+        let points: Vec<&serde_json::Value> = e["curve"]
             .as_array()
             .unwrap()
             .iter()
             .filter(|s| s["model"] == m)
+            .collect();
+        assert!(points.len() > 2, "{m}: {e}");
+        // A higher p_alert alerts on a subset of the assessments: it catches no more and
+        // alerts falsely for no longer.
+        let caught: Vec<u64> = points
+            .iter()
             .map(|s| s["caught"].as_u64().unwrap())
             .collect();
-        assert!(caught.len() > 2, "{m}: {e}");
         assert!(caught.windows(2).all(|w| w[0] >= w[1]), "{m}: {caught:?}");
+        let false_s: Vec<f64> = points
+            .iter()
+            .map(|s| s["false_seconds_per_hour"].as_f64().unwrap())
+            .collect();
+        assert!(
+            false_s.windows(2).all(|w| w[0] >= w[1] - 1e-9),
+            "{m}: {false_s:?}"
+        );
     }
     assert!(said.contains("caught / reachable"), "{said}");
 }
