@@ -54,6 +54,10 @@ pub fn execute(what: FlightsCommand) -> Result<()> {
                 ..Default::default()
             };
             let (log, scenarios) = touchdown::analysis::encounter::pair(&all, &spec)?;
+            // A fresh checkout has no out/ yet.
+            if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)?;
+            }
             touchdown::formats::flight_log::write_flights_parquet(&output, &log)?;
             let truth = touchdown::analysis::encounter::truth(&log, &cfg.volume(), truth_dt);
             let csv = super::conflicts::scenarios_path(&output);

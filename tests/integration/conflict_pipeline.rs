@@ -219,7 +219,7 @@ fn the_readme_conflict_commands_run_and_score_against_the_truth() {
         dir.path().join("pipelines/conflict.toml"),
     )
     .unwrap();
-    for d in ["models", "data"] {
+    for d in ["models", "data", ".tools"] {
         std::os::unix::fs::symlink(root().join(d), dir.path().join(d)).unwrap();
     }
     let mut said = String::new();
