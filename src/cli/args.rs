@@ -501,9 +501,17 @@ pub enum BenchCommand {
         pipeline: PathBuf,
         #[arg(long, default_value_t = 5)]
         repeat: usize,
-        /// Where the sinks write (one subdirectory per run).
+        /// Where the sinks write (one subdirectory per build and run), relative to where the
+        /// benchmark runs.
         #[arg(long, default_value = "out/bench")]
         out: PathBuf,
+        /// Another build to measure beside this one, as `NAME=PATH` (e.g. `main=/tmp/touchdown`),
+        /// its runs interleaved with this build's. Repeatable.
+        #[arg(long = "against")]
+        against: Vec<String>,
+        /// Also write every run's figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
         #[command(flatten)]
         args: PipelineArgs,
     },

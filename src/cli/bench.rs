@@ -16,8 +16,10 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             pipeline,
             repeat,
             out,
+            against,
+            json,
             args,
-        } => bench_pipeline(&pipeline, repeat, &out, &args),
+        } => bench_pipeline(&pipeline, repeat, &out, &against, json.as_deref(), &args),
         BenchCommand::Bus {
             vehicles,
             seconds,
@@ -374,27 +376,94 @@ fn bench_bus(b: touchdown::bench::bus::BusBench, json: Option<&Path>) -> Result<
     Ok(())
 }
 
-fn bench_pipeline(pipeline: &Path, repeat: usize, out: &Path, args: &PipelineArgs) -> Result<()> {
+fn bench_pipeline(
+    pipeline: &Path,
+    repeat: usize,
+    out: &Path,
+    against: &[String],
+    json: Option<&Path>,
+    args: &PipelineArgs,
+) -> Result<()> {
+    use touchdown::bench::pipeline::Build;
     if repeat == 0 {
         bail!("--repeat must be >= 1");
     }
-    let runs = touchdown::bench::pipeline::bench_pipeline(pipeline, &overrides(args), out, repeat)?;
-    println!("| run | positions | seconds | positions/s |\n|---|---|---|---|");
-    for (i, r) in runs.iter().enumerate() {
+    let mut builds = vec![Build {
+        name: "this".into(),
+        exe: std::env::current_exe()?,
+    }];
+    for a in against {
+        let Some((name, path)) = a.split_once('=') else {
+            bail!("--against {a:?}: expected NAME=PATH");
+        };
+        if name.is_empty() || name == "this" || builds.iter().any(|b| b.name == name) {
+            bail!("--against {a:?}: name it something other than `this` and the others");
+        }
+        let exe = std::path::PathBuf::from(path);
+        if !exe.is_file() {
+            bail!("--against {a:?}: {path} is not a file");
+        }
+        builds.push(Build {
+            name: name.into(),
+            exe,
+        });
+    }
+    let runs = touchdown::bench::pipeline::bench_pipeline(
+        pipeline,
+        &overrides(args),
+        out,
+        repeat,
+        &builds,
+    )?;
+    println!(
+        "{} as its own `touchdown run` process per run (wall from spawn to exit), builds interleaved\n",
+        pipeline.display()
+    );
+    println!(
+        "| build | run | positions | windows | seconds | positions/s | windows/s | cores | peak RSS (MiB) |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    for r in &runs {
         println!(
-            "| {} | {} | {:.3} | {:.0} |",
-            i + 1,
+            "| {} | {} | {} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.0} |",
+            r.build,
+            r.run + 1,
             r.positions,
+            r.windows,
             r.seconds,
-            r.positions_per_sec
+            r.positions_per_sec,
+            r.windows_per_sec,
+            r.cores,
+            r.max_rss_mib
         );
     }
-    let rates: Vec<f64> = runs.iter().map(|r| r.positions_per_sec).collect();
     println!(
-        "\nmedian: {:.0} positions/s over {} runs",
-        median(&rates),
-        runs.len()
+        "\n| build | median positions/s | median windows/s | median cores | median peak RSS (MiB) | windows/s ÷ this |\n|---|---|---|---|---|---|"
     );
+    let of = |b: &str, f: fn(&touchdown::bench::pipeline::BenchRun) -> f64| -> f64 {
+        median(
+            &runs
+                .iter()
+                .filter(|r| r.build == b)
+                .map(f)
+                .collect::<Vec<_>>(),
+        )
+    };
+    let this = of("this", |r| r.windows_per_sec);
+    for b in &builds {
+        let w = of(&b.name, |r| r.windows_per_sec);
+        println!(
+            "| {} | {:.0} | {:.0} | {:.2} | {:.0} | {:.2} |",
+            b.name,
+            of(&b.name, |r| r.positions_per_sec),
+            w,
+            of(&b.name, |r| r.cores),
+            of(&b.name, |r| r.max_rss_mib),
+            w / this
+        );
+    }
+    if let Some(j) = json {
+        std::fs::write(j, serde_json::to_string_pretty(&runs)?)?;
+    }
     Ok(())
 }
 
