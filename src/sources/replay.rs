@@ -176,7 +176,7 @@ mod tests {
     use super::*;
     use crate::bus::Topic;
     use crate::component::UpstreamDt;
-    use crate::component::harness::{cx, drive};
+    use crate::component::harness::{Driven, cx, drive};
     use crate::formats::flight_log::{LoggedFlight, read_flights, write_flights_parquet};
 
     /// Over the in-memory bus, as fast as it is taken (queue of 1): every row of the log, the
@@ -191,21 +191,7 @@ mod tests {
             "flight_id,t,x,y,z\nb,10.0,1,1,1\na,0.0,0,0,0\nb,10.2,2,2,2\na,0.1,3,3,3\na,zz,0,0,0\na,0.3,4,4,4\n",
         )
         .unwrap();
-        let cfg: ReplayConfig = toml::from_str(&format!(
-            "path = {:?}\nspeed = 0",
-            log.display().to_string()
-        ))
-        .unwrap();
-        let cx = cx(
-            Path::new("."),
-            "replay",
-            &[],
-            Some(&Topic::Position),
-            UpstreamDt::None,
-        );
-        let src = cfg.build(&cx).expect("build");
-        let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 1).unwrap();
-        d.assert_ran();
+        let (d, _) = play(&log, "speed = 0");
         let got: Vec<(String, u64, f64)> = d
             .messages::<Position>()
             .into_iter()
@@ -230,9 +216,9 @@ mod tests {
         );
     }
 
-    /// Plays `log` with `extra` config lines over the in-memory bus; (vehicle, seq) in order
-    /// and the wall time taken.
-    fn play(log: &Path, extra: &str) -> (Vec<(String, u64)>, Duration) {
+    /// Plays `log` with `extra` config lines over the in-memory bus (queue of 1), with the
+    /// wall time it took.
+    fn play(log: &Path, extra: &str) -> (Driven, Duration) {
         let cfg: ReplayConfig =
             toml::from_str(&format!("path = {:?}\n{extra}", log.display().to_string())).unwrap();
         let cx = cx(
@@ -247,12 +233,15 @@ mod tests {
         let d = drive(Box::new(src), "t", &[], Some(&Topic::Position), 1).unwrap();
         let took = start.elapsed();
         d.assert_ran();
-        let got = d
-            .messages::<Position>()
+        (d, took)
+    }
+
+    /// (vehicle, seq) in the order played.
+    fn order(d: &Driven) -> Vec<(String, u64)> {
+        d.messages::<Position>()
             .into_iter()
             .map(|p| (p.vehicle, p.seq))
-            .collect();
-        (got, took)
+            .collect()
     }
 
     /// On the log clock a flight that starts 10 s into the log plays after the first flight's
@@ -270,18 +259,18 @@ mod tests {
         let want = |v: &[(&str, u64)]| -> Vec<(String, u64)> {
             v.iter().map(|(a, b)| (a.to_string(), *b)).collect()
         };
-        let (flight, _) = play(&log, "speed = 0");
+        let flight = order(&play(&log, "speed = 0").0);
         assert_eq!(
             flight,
             want(&[("b", 0), ("a", 0), ("a", 1), ("b", 1), ("a", 2)])
         );
-        let (on_log, _) = play(&log, "speed = 0\nclock = \"log\"");
+        let on_log = order(&play(&log, "speed = 0\nclock = \"log\"").0);
         assert_eq!(
             on_log,
             want(&[("a", 0), ("a", 1), ("b", 0), ("a", 2), ("b", 1)])
         );
         let (paced, took) = play(&log, "speed = 100\nclock = \"log\"");
-        assert_eq!(paced, on_log);
+        assert_eq!(order(&paced), on_log);
         assert!(took >= Duration::from_millis(102), "{took:?}");
         let bad = toml::from_str::<ReplayConfig>("path = \"f.csv\"\nclock = \"wall\"")
             .unwrap_err()

@@ -3,12 +3,10 @@
 //! `--out` relative to where it runs; the figures are the run's own.
 
 use std::io::Write;
-use std::process::Command;
-
 use touchdown::core::msg::Window;
 use touchdown::formats::message_tables::read_table;
 
-use crate::common::bin;
+use crate::common::{bin, touchdown_in};
 
 #[test]
 fn a_run_counts_its_positions_and_windows_and_writes_where_it_runs() {
@@ -54,21 +52,20 @@ dir = "../out/never"
     )
     .unwrap();
     let json = dir.path().join("runs.json");
-    let out = Command::new(bin())
-        .args(["bench", "pipeline", "pipelines/small.toml", "--repeat", "1"])
-        .arg("--against")
-        .arg(format!("same={}", bin().display()))
-        .arg("--json")
-        .arg(&json)
-        .current_dir(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let said = touchdown_in(
+        dir.path(),
+        &[
+            "bench",
+            "pipeline",
+            "pipelines/small.toml",
+            "--repeat",
+            "1",
+            "--against",
+            &format!("same={}", bin().display()),
+            "--json",
+            &json.display().to_string(),
+        ],
     );
-    let said = String::from_utf8_lossy(&out.stdout);
     assert!(said.contains("windows/s ÷ this"), "{said}");
     let runs: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let runs = runs.as_array().unwrap();

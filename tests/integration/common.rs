@@ -38,6 +38,29 @@ pub fn from_a_shell(cmd: &mut Command) -> &mut Command {
 /// The shell block after `<!-- doc-test: NAME -->` in `doc` (README.md or docs/…, from the
 /// checkout's root), which a test runs as written (`doc_blocks` checks every block is run,
 /// or says why not).
+/// Runs `touchdown ARGS…` in `dir` and returns what it printed; a failure panics with both
+/// streams, naming the command.
+pub fn touchdown_in<S: AsRef<std::ffi::OsStr>>(dir: &Path, args: &[S]) -> String {
+    let out = Command::new(bin())
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    let said = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    let words: Vec<String> = args
+        .iter()
+        .map(|a| a.as_ref().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        out.status.success(),
+        "touchdown {}: {}{}",
+        words.join(" "),
+        said(&out.stdout),
+        said(&out.stderr)
+    );
+    said(&out.stdout)
+}
+
 pub fn doc_block(doc: &str, name: &str) -> String {
     let text = std::fs::read_to_string(root().join(doc)).unwrap();
     let marker = format!("<!-- doc-test: {name} -->");

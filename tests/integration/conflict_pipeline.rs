@@ -207,9 +207,7 @@ fn a_python_zenoh_client_decodes_the_conflicts_from_the_schemas_alone() {
 /// more as p_alert rises.
 #[test]
 fn the_readme_conflict_commands_run_and_score_against_the_truth() {
-    use std::process::Command;
-
-    use crate::common::{bin, doc_block, root};
+    use crate::common::{doc_block, root, touchdown_in};
 
     let block = doc_block("README.md", "conflicts");
     let dir = tempfile::tempdir().unwrap();
@@ -226,18 +224,7 @@ fn the_readme_conflict_commands_run_and_score_against_the_truth() {
     for line in block.lines().filter(|l| !l.trim().is_empty()) {
         let words: Vec<&str> = line.split('#').next().unwrap().split_whitespace().collect();
         assert_eq!(words[0], "touchdown", "{line}");
-        let out = Command::new(bin())
-            .args(&words[1..])
-            .current_dir(dir.path())
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{line}: {}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-        said.push_str(&String::from_utf8_lossy(&out.stdout));
+        said.push_str(&touchdown_in(dir.path(), &words[1..]));
     }
     let record = dir.path().join("out/conflict");
     let predictions: Vec<Prediction> = read_table(&record).unwrap();
@@ -257,23 +244,17 @@ fn the_readme_conflict_commands_run_and_score_against_the_truth() {
     }
     // The evaluation again, on the record the run kept, as JSON.
     let json = dir.path().join("eval.json");
-    let out = Command::new(bin())
-        .args([
+    touchdown_in(
+        dir.path(),
+        &[
             "conflicts",
             "eval",
             "out/conflict-demo.parquet",
             "--record",
             "out/conflict",
-        ])
-        .arg("--json")
-        .arg(&json)
-        .current_dir(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+            "--json",
+            &json.display().to_string(),
+        ],
     );
     let e: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let truth = e["truth_conflicts"].as_u64().unwrap();
