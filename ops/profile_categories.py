@@ -16,7 +16,7 @@ CATEGORIES: list[tuple[str, str]] = [
         "allocation and copies",
         r"malloc|free|realloc|memmove|memcpy|memset|__libc_calloc|_int_|alloc::|RawVec|clone",
     ),
-    ("JSON (serde_json)", r"serde_json|serde::"),
+    ("JSON (serde_json and its number formatting)", r"serde_json|serde::|zmij|ryu|itoa"),
     ("zenoh routing and sessions", r"zenoh|keyexpr"),
     ("Parquet, Arrow, zstd", r"parquet|arrow|zstd|ZSTD"),
     (
@@ -53,6 +53,9 @@ def categorise(path: str) -> tuple[dict[str, float], dict[str, list[tuple[float,
 def main() -> None:
     share, top = categorise(sys.argv[1])
     total = sum(share.values())
+    with open(sys.argv[1], encoding="utf-8", errors="replace") as f:
+        samples = [line.strip("# \n") for line in f if line.startswith("# Samples")]
+    print(f"{', '.join(samples) or 'samples: not stated'}\n")
     print("| category | share of CPU samples | top symbols |\n|---|---|---|")
     for name, pct in sorted(share.items(), key=lambda kv: -kv[1]):
         syms = ", ".join(f"`{s}` {p:.1f}%" for p, s in sorted(top[name], reverse=True)[:3])
