@@ -82,6 +82,11 @@ pub struct ConflictConfig {
     /// vehicles close in the lookahead.
     #[serde(default = "default_cull_distance")]
     pub cull_distance: f64,
+    /// A vehicle whose newest prediction is this many seconds (vehicle time) behind its
+    /// model's newest is forgotten: its pairs end (a conflict with a last message at `none`)
+    /// and it is no longer judged, so memory and cost stay with the live fleet.
+    #[serde(default = "default_forget_after")]
+    pub forget_after: f64,
 }
 
 fn default_dthr() -> f64 {
@@ -122,6 +127,9 @@ fn default_every() -> f64 {
 fn default_max_lag() -> f64 {
     0.5
 }
+fn default_forget_after() -> f64 {
+    5.0
+}
 fn default_cull_distance() -> f64 {
     20.0
 }
@@ -140,6 +148,7 @@ impl Default for ConflictConfig {
             every: default_every(),
             max_lag: default_max_lag(),
             cull_distance: default_cull_distance(),
+            forget_after: default_forget_after(),
         }
     }
 }
@@ -165,6 +174,7 @@ impl Spec for ConflictConfig {
             ("every", self.every),
             ("max_lag", self.max_lag),
             ("cull_distance", self.cull_distance),
+            ("forget_after", self.forget_after),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -253,6 +263,8 @@ struct Latest {
 struct ModelState {
     latest: HashMap<String, Arc<Latest>>,
     grid: HashMap<(i64, i64), BTreeSet<String>>,
+    /// Vehicle time of the last sweep for vehicles to forget, ns.
+    swept_ns: Option<i64>,
 }
 
 struct PairState {
@@ -550,6 +562,62 @@ impl ConflictStage {
         NONE.to_string()
     }
 
+    /// Forgets the vehicles of `model` whose newest prediction is more than `forget_after`
+    /// behind `at_ns`, looking at most once a second of vehicle time; each of their pairs that
+    /// was in conflict ends with a message at `none`.
+    fn forget_stale(&mut self, model: &str, at_ns: i64, dt: f64) -> Vec<Conflict> {
+        let Some(state) = self.models.get_mut(model) else {
+            return Vec::new();
+        };
+        if state.swept_ns.is_some_and(|t| at_ns < t + 1_000_000_000) {
+            return Vec::new();
+        }
+        state.swept_ns = Some(at_ns);
+        let cutoff = at_ns - (self.cfg.forget_after * 1e9) as i64;
+        let gone: BTreeSet<String> = state
+            .latest
+            .iter()
+            .filter(|(_, l)| l.t_last_ns < cutoff)
+            .map(|(v, _)| v.clone())
+            .collect();
+        if gone.is_empty() {
+            return Vec::new();
+        }
+        for v in &gone {
+            if let Some(l) = state.latest.remove(v)
+                && let Some(set) = state.grid.get_mut(&l.cell)
+            {
+                set.remove(v);
+            }
+        }
+        state.grid.retain(|_, set| !set.is_empty());
+        let mut ended = Vec::new();
+        self.pairs.retain(|(m, a, b), st| {
+            if m != model || !(gone.contains(a) || gone.contains(b)) {
+                return true;
+            }
+            if st.level != NONE {
+                ended.push(Conflict {
+                    site: self.site.clone(),
+                    vehicle_a: a.clone(),
+                    vehicle_b: b.clone(),
+                    model: m.clone(),
+                    t_ns: at_ns,
+                    dt,
+                    probability: 0.0,
+                    probability_se: 0.0,
+                    per_step: None,
+                    t_violation_ns: None,
+                    level: NONE.to_string(),
+                    assessed_ns: now_ns(),
+                });
+            }
+            false
+        });
+        ended.sort_by(|x, y| (&x.vehicle_a, &x.vehicle_b).cmp(&(&y.vehicle_a, &y.vehicle_b)));
+        ended
+    }
+
     /// Stores a prediction and judges its vehicle with every near one.
     pub fn update(&mut self, mut p: Prediction) -> Update {
         let mut up = Update::default();
@@ -585,6 +653,8 @@ impl ConflictStage {
             });
             return up;
         }
+        up.conflicts
+            .extend(self.forget_stale(&p.model, p.t_last_ns, p.dt));
         let cell = self.cell(p.points[0]);
         let max_lag = self.cfg.max_lag;
         let model = self.models.entry(p.model.clone()).or_default();
@@ -858,6 +928,46 @@ mod tests {
         assert!(got.iter().all(|c| c.model == "cv"));
         // Level changes and the every-second repeat only: far fewer messages than windows.
         assert!(got.len() < 10, "{}", got.len());
+    }
+
+    /// Two vehicles hovering 1 m apart are in conflict; then b stops sending (it landed, or
+    /// its track ended) while a goes on: 5 s of vehicle time later b is forgotten, the pair's
+    /// conflict ends with a message at `none`, and b is no longer looked at.
+    #[test]
+    fn a_vehicle_that_stops_is_forgotten_and_its_conflict_ends() {
+        let mut stage = ConflictStage::new(ConflictConfig::default(), "t");
+        let mut sent = Vec::new();
+        let feed =
+            |stage: &mut ConflictStage, sent: &mut Vec<Conflict>, v: &str, seq: u64, x: f64| {
+                let up = stage.update(linear("cv", v, seq, [x, 0.0, 5.0], [0.0; 3]));
+                assert!(up.refused.is_empty(), "{:?}", up.refused);
+                sent.extend(up.conflicts);
+            };
+        for seq in 0..10 {
+            feed(&mut stage, &mut sent, "a", seq, 0.0);
+            feed(&mut stage, &mut sent, "b", seq, 1.0);
+        }
+        assert_eq!(sent.last().map(|c| c.level.as_str()), Some("warning"));
+        let looked_before = stage.counts().looked_at;
+        // a alone from 1 s to 8 s: b's last window was at 0.9 s.
+        for seq in 10..80 {
+            feed(&mut stage, &mut sent, "a", seq, 0.0);
+        }
+        let end = sent.last().unwrap();
+        assert_eq!(
+            (end.level.as_str(), end.vehicle_b.as_str(), end.probability),
+            (NONE, "b", 0.0)
+        );
+        assert!(end.per_step.is_none());
+        let t_end = end.t_ns as f64 * 1e-9;
+        assert!((5.9..7.0).contains(&t_end), "ended at {t_end} s");
+        assert_eq!(sent.iter().filter(|c| c.level == NONE).count(), 1);
+        // After it was forgotten a is alone: nothing more is looked at.
+        let looked = stage.counts().looked_at - looked_before;
+        assert!(
+            looked < 70,
+            "{looked} pairs looked at for 70 windows of a alone"
+        );
     }
 
     #[test]
