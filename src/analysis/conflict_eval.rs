@@ -194,17 +194,23 @@ fn score_episodes(
             .map(|c| (c.start - horizon, c.end))
             .collect();
         right.sort_by(|x, y| x.0.total_cmp(&y.0));
+        // Merged, so that two conflicts close together do not cover an alert's second twice.
+        let mut merged: Vec<(f64, f64)> = Vec::new();
+        for (lo, hi) in right {
+            match merged.last_mut() {
+                Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
+                _ => merged.push((lo, hi)),
+            }
+        }
         for (start, end) in list {
-            let covered: f64 = right
+            let covered: f64 = merged
                 .iter()
                 .map(|(lo, hi)| (end.min(*hi) - start.max(*lo)).max(0.0))
                 .sum();
             false_seconds += (end - start - covered).max(0.0);
             s.alerts += 1;
-            let real = cx
-                .truth
-                .iter()
-                .any(|c| &c.a == a && &c.b == b && c.end >= *start && c.start <= end + horizon);
+            // Real when a conflict of the pair overlaps it or begins within the horizon after.
+            let real = merged.iter().any(|(lo, hi)| hi >= start && lo <= end);
             if !real {
                 s.false_alerts += 1;
                 per.entry((cx.scenario_of)(a)).or_default().2 += 1.0;
