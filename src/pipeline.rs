@@ -375,6 +375,23 @@ impl Pipeline {
         r
     }
 
+    /// The topics whose every producer and consumer is among `ids`: a process running those
+    /// components keeps them inside itself.
+    pub fn in_process_topics(&self, ids: &BTreeSet<String>) -> BTreeSet<Topic> {
+        self.components
+            .iter()
+            .filter(|e| ids.contains(&e.id))
+            .flat_map(|e| e.inputs.iter().chain(&e.output))
+            .filter(|t| {
+                self.producers(t)
+                    .iter()
+                    .chain(&self.consumers(t))
+                    .all(|c| ids.contains(c))
+            })
+            .cloned()
+            .collect()
+    }
+
     /// Applications outside the pipeline that `entry` waits for before it starts (a gateway's
     /// `wait_for`): liveliness tokens on the site's health keys.
     pub fn external_consumers(&self, entry: &Entry) -> BTreeSet<String> {
@@ -822,6 +839,35 @@ dir = "x"
 
     fn window() -> Topic {
         Topic::Window
+    }
+
+    /// A process keeps a topic in itself only when it runs every producer and consumer of it;
+    /// `[bus] in_process` parses, and refuses what it does not know.
+    #[test]
+    fn in_process_topics_are_those_with_every_end_in_the_process() {
+        use crate::bus::in_process::InProcess;
+        let p = parse(&text("", "", "")).unwrap();
+        let ids = |v: &[&str]| {
+            v.iter()
+                .map(|s| s.to_string())
+                .collect::<BTreeSet<String>>()
+        };
+        let all = ids(&["src", "win", "cv", "sink"]);
+        assert_eq!(
+            p.in_process_topics(&all),
+            BTreeSet::from([Topic::Position, window(), cv()])
+        );
+        // Without the sink, position and prediction/cv have a consumer elsewhere.
+        assert_eq!(
+            p.in_process_topics(&ids(&["src", "win", "cv"])),
+            BTreeSet::from([window()])
+        );
+        assert!(p.in_process_topics(&ids(&["cv"])).is_empty());
+        assert_eq!(p.bus.in_process, InProcess::Direct);
+        let z = parse(&text("in_process = \"zenoh\"", "", "")).unwrap();
+        assert_eq!(z.bus.in_process, InProcess::Zenoh);
+        let e = problems(&text("in_process = \"carrier-pigeon\"", "", ""));
+        assert!(e.contains("carrier-pigeon"), "{e}");
     }
 
     /// `[hosts]` places components and gives each host's processes their bus; every placement

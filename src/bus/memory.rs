@@ -1,9 +1,11 @@
 //! In-memory backend: every [`MemoryBus`] made from one [`Hub`] is a component's view of the
 //! same process-local bus, with the guarantees of the contract ([`super`]) and no encoding: the
-//! typed values are handed over as they are. For tests of components and of the contract; a
-//! pipeline file never selects it.
+//! typed values are handed over as they are, straight into each consumer's queue. The links
+//! between components of one `touchdown run` process take it ([`super::in_process`]); tests of
+//! components and of the contract use it alone.
 
 use std::collections::{BTreeMap, BTreeSet};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -35,6 +37,9 @@ struct State {
 #[derive(Clone, Default)]
 pub struct Hub {
     inner: Arc<(Mutex<State>, Condvar)>,
+    /// Bumped (under the lock) whenever the subscriptions change, so a publisher re-reads its
+    /// queues only then, not under the lock at every message.
+    generation: Arc<AtomicU64>,
 }
 
 impl Hub {
@@ -88,16 +93,26 @@ impl Hub {
     }
 
     /// The queues subscribed to `topic` on `site`, cloned out of the lock so that a full queue
-    /// blocks only its producer.
-    fn queues(&self, site: &str, topic: &Topic) -> Vec<(usize, String, flume::Sender<Delivery>)> {
-        self.state()
+    /// blocks only its producer, with the generation of the subscriptions they are from.
+    fn queues(&self, site: &str, topic: &Topic) -> (u64, Queues) {
+        let st = self.state();
+        let queues = st
             .subscriptions
             .iter()
             .filter(|s| s.site == site && s.topic == *topic)
             .map(|s| (s.input, s.consumer.clone(), s.queue.clone()))
-            .collect()
+            .collect();
+        (self.generation.load(Ordering::Acquire), queues)
+    }
+
+    /// The subscriptions changed (called with the lock held).
+    fn resubscribed(&self) {
+        self.generation.fetch_add(1, Ordering::AcqRel);
     }
 }
+
+/// A topic's consumers: input index, consumer, its queue.
+type Queues = Vec<(usize, String, flume::Sender<Delivery>)>;
 
 /// One site's view of a [`Hub`].
 #[derive(Clone)]
@@ -118,7 +133,10 @@ struct Unsubscribe {
 
 impl Drop for Unsubscribe {
     fn drop(&mut self) {
-        self.hub.state().subscriptions.retain(|s| s.id != self.id);
+        let mut st = self.hub.state();
+        st.subscriptions.retain(|s| s.id != self.id);
+        self.hub.resubscribed();
+        drop(st);
         self.hub.changed();
     }
 }
@@ -165,6 +183,7 @@ impl Bus for MemoryBus {
             input,
             queue,
         });
+        self.hub.resubscribed();
         drop(st);
         self.hub.changed();
         Ok(Box::new(Unsubscribe {
@@ -178,6 +197,7 @@ impl Bus for MemoryBus {
             hub: self.hub.clone(),
             site: self.site.clone(),
             topic: topic.clone(),
+            cached: None,
         }))
     }
 
@@ -265,6 +285,20 @@ struct MemoryPublisher {
     hub: Hub,
     site: String,
     topic: Topic,
+    /// The topic's queues as of a generation of the subscriptions.
+    cached: Option<(u64, Queues)>,
+}
+
+impl MemoryPublisher {
+    /// The topic's queues now, re-read only when the subscriptions have changed.
+    fn queues(&mut self) -> &Queues {
+        let now = self.hub.generation.load(Ordering::Acquire);
+        if self.cached.as_ref().is_some_and(|(g, _)| *g != now) {
+            self.cached = None;
+        }
+        let (hub, site, topic) = (&self.hub, &self.site, &self.topic);
+        &self.cached.get_or_insert_with(|| hub.queues(site, topic)).1
+    }
 }
 
 impl Publish for MemoryPublisher {
@@ -273,10 +307,10 @@ impl Publish for MemoryPublisher {
     }
 
     fn put(&mut self, vehicle: &str, msg: Outgoing<'_>) -> Result<(), BusError> {
-        for (input, _, q) in self.hub.queues(&self.site, &self.topic) {
+        for (input, _, q) in self.queues() {
             // A send fails only once the consumer has stopped reading; nothing to do then.
             let _ = q.send(Delivery::Data {
-                input,
+                input: *input,
                 vehicle: vehicle.to_string(),
                 payload: Payload::Value(Box::new(msg.to_owned())),
                 arrived: std::time::Instant::now(),
@@ -286,7 +320,8 @@ impl Publish for MemoryPublisher {
     }
 
     fn end(&mut self, producer: &str) -> Result<(), BusError> {
-        for (input, consumer, q) in self.hub.queues(&self.site, &self.topic) {
+        let (_, queues) = self.hub.queues(&self.site, &self.topic);
+        for (input, consumer, q) in queues {
             let queued = q
                 .send(Delivery::End {
                     input,

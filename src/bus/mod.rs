@@ -19,7 +19,8 @@
 //!
 //! The encoding belongs to the backend: [`zenoh`] sends the JSON of `schemas/wire/` with the
 //! schema id in the sample's encoding (the documented wire format); [`memory`] hands the typed
-//! values over as they are (one process; for tests).
+//! values over as they are (one process: [`in_process`] takes it for the links of a
+//! `touchdown run`, beside zenoh for applications).
 //!
 //! Bus loss: zenoh reconnects configured `connect` endpoints by itself; a consumer whose
 //! producers vanish simply waits, and `SIGTERM` ends it cleanly.
@@ -27,6 +28,7 @@
 pub mod conformance;
 pub mod credit;
 pub mod iceoryx2;
+pub mod in_process;
 pub mod memory;
 pub mod routed;
 pub mod shm_config;
@@ -79,6 +81,11 @@ pub struct BusConfig {
     /// Per-link override, by topic: `[bus.links] window = "zenoh"`.
     #[serde(default)]
     pub links: BTreeMap<String, Transport>,
+    /// How the links between components of one process (`touchdown run`) travel: `direct`
+    /// (default: typed, straight into the consumer's queue) or `zenoh` (through the session as
+    /// JSON, as between processes). Applications see the documented keys either way.
+    #[serde(default)]
+    pub in_process: in_process::InProcess,
     /// Limits of the iceoryx2 services (`[bus.iceoryx2]`).
     #[serde(default)]
     pub iceoryx2: shm_config::ShmConfig,
@@ -145,6 +152,7 @@ impl Default for BusConfig {
             stats_every: default_stats_every(),
             local: Transport::Zenoh,
             links: BTreeMap::new(),
+            in_process: in_process::InProcess::Direct,
             iceoryx2: shm_config::ShmConfig::default(),
             certs: None,
             identity: None,

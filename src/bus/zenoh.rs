@@ -89,6 +89,24 @@ impl ZenohBus {
     pub fn session(&self) -> &Session {
         &self.session
     }
+
+    /// The applications' lane of `topic` alone (the documented keys, dropped toward a full
+    /// client, put only while an application listens), for a topic whose pipeline lane does
+    /// not travel over zenoh: the in-process path ([`super::in_process`]) carries it.
+    pub fn app_feed(&self, topic: &Topic) -> Result<Box<dyn Publish>, BusError> {
+        Ok(Box::new(Output {
+            session: self.session.clone(),
+            site: self.site.clone(),
+            topic: topic.clone(),
+            encoding: encoding(schema_of(topic)),
+            apps: CongestionControl::Drop,
+            listened: Some(Listened::declare(&self.session, topic, &self.site)?),
+            pipe: false,
+            producer: None,
+            gate: None,
+            _declared: Vec::new(),
+        }))
+    }
 }
 
 /// TLS against `dir/ca.pem`, mutual when `dir/<identity>.pem` exists, and the user
@@ -371,6 +389,7 @@ impl Bus for ZenohBus {
             encoding: encoding(schema_of(topic)),
             apps: CongestionControl::Drop,
             listened: Some(Listened::declare(&self.session, topic, &self.site)?),
+            pipe: true,
             producer: Some(producer.to_string()),
             gate: (!consumers.is_empty()).then_some(gate),
             _declared: declared,
@@ -387,6 +406,7 @@ impl Bus for ZenohBus {
             // A feed for applications puts for them always: the gateway starts it once the
             // applications it waits for are there, before a matching status may have arrived.
             listened: None,
+            pipe: true,
             producer: None,
             gate: None,
             _declared: Vec::new(),
@@ -676,6 +696,8 @@ struct Output {
     apps: CongestionControl,
     /// Whether any application subscribes to this topic; `None`: put for applications always.
     listened: Option<Listened>,
+    /// Whether it puts on the pipeline's lane (`false`: the applications' lane only).
+    pipe: bool,
     /// The producer its samples name (in the attachment), for its consumers' credit.
     producer: Option<String>,
     /// Its consumers' credit; `None` when nobody is waited for.
@@ -725,35 +747,46 @@ impl Listened {
     }
 }
 
+impl Output {
+    /// Whether an application listens now (always, for a feed that puts for them always).
+    fn listened(&self) -> bool {
+        self.listened
+            .as_ref()
+            .is_none_or(|l| l.matching.load(Ordering::Acquire))
+    }
+}
+
 impl Publish for Output {
     fn topic(&self) -> &Topic {
         &self.topic
     }
 
     fn put(&mut self, vehicle: &str, msg: Outgoing<'_>) -> Result<(), BusError> {
-        let number = match (&self.gate, &self.producer) {
-            (Some(gate), Some(producer)) => Some((producer, gate.acquire(producer))),
-            _ => None,
-        };
+        if !self.pipe && !self.listened() {
+            // Nobody to encode it for.
+            return Ok(());
+        }
         // One encoding, shared by both puts (ZBytes clones share the buffer).
         let payload = zenoh::bytes::ZBytes::from(msg.encode());
         let failed = |key: String, e: zenoh::Error| BusError::Put { key, source: e };
-        let key = self.topic.pipe_key(&self.site, vehicle);
-        let put = self
-            .session
-            .put(key.as_str(), payload.clone())
-            .encoding(self.encoding.clone())
-            .congestion_control(CongestionControl::Block);
-        let put = match number {
-            Some((producer, n)) => put.attachment(format!("{producer} {n}").into_bytes()),
-            None => put,
-        };
-        put.wait().map_err(|e| failed(key, e))?;
-        let listened = self
-            .listened
-            .as_ref()
-            .is_none_or(|l| l.matching.load(Ordering::Acquire));
-        if !listened {
+        if self.pipe {
+            let number = match (&self.gate, &self.producer) {
+                (Some(gate), Some(producer)) => Some((producer, gate.acquire(producer))),
+                _ => None,
+            };
+            let key = self.topic.pipe_key(&self.site, vehicle);
+            let put = self
+                .session
+                .put(key.as_str(), payload.clone())
+                .encoding(self.encoding.clone())
+                .congestion_control(CongestionControl::Block);
+            let put = match number {
+                Some((producer, n)) => put.attachment(format!("{producer} {n}").into_bytes()),
+                None => put,
+            };
+            put.wait().map_err(|e| failed(key, e))?;
+        }
+        if !self.listened() {
             return Ok(());
         }
         let key = self.topic.key(&self.site, vehicle);
@@ -771,10 +804,13 @@ impl Publish for Output {
             producer: producer.to_string(),
         }
         .encode();
-        for (key, cc) in [
-            (self.topic.pipe_root(&self.site), CongestionControl::Block),
-            (self.topic.root(&self.site), self.apps),
-        ] {
+        let pipe = self
+            .pipe
+            .then(|| (self.topic.pipe_root(&self.site), CongestionControl::Block));
+        for (key, cc) in pipe
+            .into_iter()
+            .chain([(self.topic.root(&self.site), self.apps)])
+        {
             self.session
                 .put(key.clone(), msg.clone())
                 .encoding(encoding_of::<EndOfStream>())

@@ -22,6 +22,8 @@ use thiserror::Error;
 use tracing::{Instrument, error, info, info_span};
 
 use crate::bus::iceoryx2::Iceoryx2Bus;
+use crate::bus::in_process::{InProcess, InProcessBus};
+use crate::bus::memory::Hub;
 use crate::bus::routed::RoutedBus;
 use crate::bus::zenoh::ZenohBus;
 use crate::bus::{Bus, BusError, Transport};
@@ -62,7 +64,8 @@ pub struct ComponentReport {
 /// Runs `only` (one component id) or every component of `p` until they end, on zenoh.
 ///
 /// A `stage` process whose links are local to its host (`[bus] local = "iceoryx2"`) takes
-/// shared memory for those and zenoh for the rest; `run` keeps every link in its one process.
+/// shared memory for those and zenoh for the rest; `run` keeps every link in its one process,
+/// straight from component to component (`[bus] in_process`), zenoh serving applications.
 pub fn run(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, RunError> {
     let built = build(p, only)?;
     let bus = ZenohBus::open(&p.bus, &p.site)?;
@@ -82,6 +85,20 @@ pub fn run(p: &Pipeline, only: Option<&str>) -> Result<Vec<ComponentReport>, Run
                 "shared memory (iceoryx2) for the links local to this host"
             );
             run_on(&RoutedBus::new(bus, shm, routes), p, built)
+        }
+        None if p.bus.in_process == InProcess::Direct => {
+            let ids: BTreeSet<String> = built.iter().map(|(e, _)| e.id.clone()).collect();
+            let local = p.in_process_topics(&ids);
+            info!(
+                links = local.len(),
+                "links between this process's components go direct"
+            );
+            let outputs = built
+                .iter()
+                .map(|(e, _)| (e.id.clone(), e.output.clone()))
+                .collect();
+            let direct = Hub::new().bus(&p.site);
+            run_on(&InProcessBus::new(bus, direct, local, outputs), p, built)
         }
         _ => run_on(&bus, p, built),
     }
@@ -322,7 +339,9 @@ fn run_components(rt: &tokio::runtime::Runtime, prepared: Vec<Prepared>) -> Outc
         let mut running = Vec::new();
         for (e, c, mut io, subs, stop_tx) in prepared {
             let span = info_span!("component", id = %e.id, r#type = %e.type_name);
+            let name = e.id.clone();
             let handle = tokio::task::spawn_blocking(move || {
+                name_thread(&name);
                 let _enter = span.enter();
                 let started = Instant::now();
                 info!("started");
@@ -369,6 +388,18 @@ fn run_components(rt: &tokio::runtime::Runtime, prepared: Vec<Prepared>) -> Outc
         }
         (reports, failed, signals)
     })
+}
+
+/// Names the calling thread after its component, so `top -H`, `ps -L` and `perf report --sort
+/// comm` show where a process's CPU goes by component. Best effort: Linux keeps 15 bytes.
+fn name_thread(id: &str) {
+    let mut name: String = id.chars().take(15).collect();
+    while name.len() > 15 {
+        name.pop();
+    }
+    if let Err(e) = std::fs::write("/proc/thread-self/comm", name) {
+        tracing::debug!(error = %e, "thread not named");
+    }
 }
 
 /// After the components: waits for end-of-stream receipts, closes the bus, reports.

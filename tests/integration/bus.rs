@@ -1,13 +1,18 @@
 //! The bus contract's conformance suite (`touchdown::bus::conformance`) against every backend:
 //! zenoh (two real sessions linked over TCP on 127.0.0.1, as peers and as clients of a real
-//! router), iceoryx2 and in-memory; and its own negative controls: a backend that loses messages
-//! and one that reorders them must fail it.
+//! router), iceoryx2, in-memory and a `touchdown run` process's in-process bus (beside real zenoh
+//! sessions); and its own negative controls: a backend that loses messages and one that reorders
+//! them must fail it. Then what applications see of an in-process link: the documented keys.
 
 use std::collections::BTreeSet;
 use std::time::Duration;
 use touchdown::bus::conformance::{self, Backend, Lossy, Reordering};
 use touchdown::bus::iceoryx2::{Iceoryx2Bus, ShmConfig};
+use touchdown::bus::in_process::InProcessBus;
 use touchdown::bus::memory::Hub;
+use touchdown::bus::{Delivery, Payload, Topic};
+use touchdown::core::msg::{HORIZON, Message, Outgoing, Window};
+use zenoh::Wait;
 
 use touchdown::bus::zenoh::{ZenohBus, open_router};
 use touchdown::bus::{Bus, BusConfig, BusError, Mode, Publish, Receipts};
@@ -169,6 +174,47 @@ impl Backend for Memory {
     }
 }
 
+/// One `touchdown run` process: two components' views of its in-process bus, one hub, each
+/// beside a real zenoh session (not linked: nothing of the contract may need zenoh).
+struct InProcess;
+
+/// The conformance suite's components: `src` writes the window topic, `sink` reads it.
+fn in_process(hub: &Hub, site: &str) -> InProcessBus {
+    let zenoh = ZenohBus::open(
+        &BusConfig {
+            listen: vec![],
+            ..BusConfig::default()
+        },
+        site,
+    )
+    .expect("zenoh session");
+    let outputs = [
+        ("src".to_string(), Some(Topic::Window)),
+        ("sink".to_string(), None),
+    ]
+    .into_iter()
+    .collect();
+    InProcessBus::new(
+        zenoh,
+        hub.bus(site),
+        BTreeSet::from([Topic::Window]),
+        outputs,
+    )
+}
+
+impl Backend for InProcess {
+    fn name(&self) -> String {
+        "in-process".into()
+    }
+    fn pair(&self, site: &str) -> (Box<dyn Bus>, Box<dyn Bus>) {
+        let hub = Hub::new();
+        (
+            Box::new(in_process(&hub, site)),
+            Box::new(in_process(&hub, site)),
+        )
+    }
+}
+
 fn failures(b: &dyn Backend) -> Vec<String> {
     conformance::run(b)
         .into_iter()
@@ -214,6 +260,161 @@ fn the_suite_fails_a_lossy_iceoryx2() {
 #[test]
 fn memory_keeps_the_bus_contract() {
     assert_conforms(&Memory);
+}
+
+#[test]
+fn the_in_process_bus_keeps_the_bus_contract() {
+    assert_conforms(&InProcess);
+}
+
+fn window(seq: u64) -> Window {
+    Window {
+        site: "inproc".into(),
+        vehicle: "uas1".into(),
+        frame: "site-enu".into(),
+        dt: 0.1,
+        max_gap: 0.5,
+        points: [[seq as f64, 1.0, 2.0]; HORIZON],
+        t_last_ns: seq as i64,
+        seq,
+        track: 0,
+        created_ns: 0,
+    }
+}
+
+/// An in-process link hands its consumer the typed value (nothing encoded), and an application
+/// connected over TCP still gets every message on the documented key, as the wire JSON with its
+/// schema in the encoding, then the end of stream on the topic's root; the pipeline's lane
+/// (`@pipe`) stays off zenoh.
+#[test]
+fn an_in_process_link_is_typed_and_applications_still_get_the_documented_keys() {
+    let site = "inproc";
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let zenoh = ZenohBus::open(
+        &BusConfig {
+            listen: vec![endpoint.clone()],
+            ..BusConfig::default()
+        },
+        site,
+    )
+    .expect("the process's session");
+    let outputs = [
+        ("window".to_string(), Some(Topic::Window)),
+        ("cv".to_string(), None),
+    ]
+    .into_iter()
+    .collect();
+    let bus = InProcessBus::new(
+        zenoh,
+        Hub::new().bus(site),
+        BTreeSet::from([Topic::Window]),
+        outputs,
+    );
+    let app = ZenohBus::open(
+        &BusConfig {
+            listen: vec![],
+            connect: vec![endpoint],
+            ..BusConfig::default()
+        },
+        site,
+    )
+    .expect("the application's session");
+    let documented = app
+        .session()
+        .declare_subscriber("touchdown/inproc/window/**")
+        .wait()
+        .unwrap();
+    let pipe = app
+        .session()
+        .declare_subscriber("touchdown/inproc/@pipe/**")
+        .wait()
+        .unwrap();
+    let wait = Duration::from_secs(30);
+    let (tx, rx) = flume::bounded(64);
+    let _sub = bus.subscribe(&Topic::Window, "cv", 0, tx).unwrap();
+    let _alive = bus.announce("cv").unwrap();
+    let cv = BTreeSet::from(["cv".to_string()]);
+    bus.await_alive(&cv, wait).unwrap();
+    bus.await_routes(&Topic::Window, "window", &cv, wait)
+        .unwrap();
+    let mut out = bus.output(&Topic::Window, "window", &cv).unwrap();
+    // The output learns of the application from zenoh's matching status: wait for it by
+    // putting until the application has one (those before may not reach it: its lane drops
+    // while nobody listens).
+    let mut seq = 0;
+    let first_seen = loop {
+        out.put("uas1", Outgoing::Window(&window(seq))).unwrap();
+        seq += 1;
+        if let Ok(Some(s)) = documented.recv_timeout(Duration::from_millis(20)) {
+            break s;
+        }
+        assert!(seq < 1500, "the application never got a window");
+    };
+    for _ in 0..50 {
+        out.put("uas1", Outgoing::Window(&window(seq))).unwrap();
+        seq += 1;
+    }
+    out.end("window").unwrap();
+
+    // The consumer in the process: every window, typed, in order, then the end.
+    for want in 0..seq {
+        match rx.recv_timeout(wait).unwrap() {
+            Delivery::Data {
+                vehicle,
+                payload: Payload::Value(v),
+                ..
+            } => {
+                assert_eq!(vehicle, "uas1");
+                let w = Payload::Value(v).decode::<Window>().unwrap();
+                assert_eq!(w, window(want));
+            }
+            other => panic!("expected window {want} as a typed value, got {other:?}"),
+        }
+    }
+    assert!(
+        matches!(rx.recv_timeout(wait).unwrap(), Delivery::End { producer, .. } if producer == "window")
+    );
+
+    // The application: the documented key, encoding and JSON of every window from the first it
+    // saw, then the end of stream on the root.
+    let mut samples = vec![first_seen];
+    loop {
+        let s = documented
+            .recv_timeout(wait)
+            .unwrap()
+            .expect("a sample in time");
+        let end = s.key_expr().as_str() == "touchdown/inproc/window";
+        samples.push(s);
+        if end {
+            break;
+        }
+    }
+    let (end, data) = samples.split_last().unwrap();
+    assert!(
+        end.encoding().to_string().ends_with("touchdown.eos.v1"),
+        "{}",
+        end.encoding()
+    );
+    let first = Window::decode(&data[0].payload().to_bytes()).unwrap().seq;
+    assert_eq!(
+        data.len() as u64,
+        seq - first,
+        "windows {first}..{seq} on the documented key"
+    );
+    for (s, want) in data.iter().zip(first..) {
+        assert_eq!(s.key_expr().as_str(), "touchdown/inproc/window/uas1");
+        assert_eq!(
+            s.encoding().to_string(),
+            format!("application/json;{}", Window::SCHEMA)
+        );
+        assert_eq!(
+            s.payload().to_bytes().as_ref(),
+            window(want).encode().as_slice()
+        );
+    }
+    // Nothing went on the pipeline's lane: it is in the process (zenoh delivers one session's
+    // samples to another in order, so they would have come before the end of stream).
+    assert!(pipe.try_recv().unwrap().is_none(), "a sample on @pipe");
 }
 
 #[test]
