@@ -36,6 +36,9 @@ pub enum BenchError {
 pub struct Build {
     pub name: String,
     pub exe: PathBuf,
+    /// Settings of this build's runs only (`ID.KEY=VALUE`, as `--set` takes them), after the
+    /// ones every run gets: a variant of one build (`--variant`).
+    pub sets: Vec<String>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -86,6 +89,7 @@ fn run_once(
 ) -> Result<BenchRun, BenchError> {
     let p0 = Pipeline::load(path, overrides)?;
     let mut args: Vec<String> = overrides.iter().map(set_arg).collect();
+    args.extend(build.sets.iter().cloned());
     for e in p0.components.iter().filter(|e| e.role == Role::Sink) {
         args.push(format!(
             "{}.dir={:?}",

@@ -253,6 +253,9 @@ pub struct EvalArgs {
     /// GAN model directory, for --model gan.
     #[arg(long)]
     pub gan_model: Option<PathBuf>,
+    /// The GAN generator's precision: the exported `f32` networks or the `int8` decoder.
+    #[arg(long, value_enum, default_value_t = touchdown::predict::precision::Precision::F32)]
+    pub precision: touchdown::predict::precision::Precision,
     /// Noise samples per trajectory (GAN, process); the point prediction is their mean.
     #[arg(long, default_value_t = 20)]
     pub samples: usize,
@@ -509,6 +512,10 @@ pub enum BenchCommand {
         /// its runs interleaved with this build's. Repeatable.
         #[arg(long = "against")]
         against: Vec<String>,
+        /// This build once more with one setting of its own, as `NAME=ID.KEY=VALUE` (e.g.
+        /// `int8=gan.precision="int8"`), its runs interleaved with the others. Repeatable.
+        #[arg(long = "variant")]
+        variants: Vec<String>,
         /// Also write every run's figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -533,6 +540,23 @@ pub enum BenchCommand {
         /// Python with onnxruntime, to measure it side by side (skipped if not given).
         #[arg(long)]
         python: Option<PathBuf>,
+    },
+    /// The GAN generator in f32 beside its int8 decoder, interleaved in one run, one thread:
+    /// µs a window (K samples each) and the ratio.
+    Precision {
+        /// GAN model directory with decoder.int8.onnx beside decoder.onnx.
+        #[arg(long)]
+        model: PathBuf,
+        /// Window file whose trajectories are the inputs.
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, default_value_t = 20)]
+        samples: usize,
+        /// Windows a batch (the gan stage's max_batch).
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        #[arg(long, default_value_t = 9)]
+        repeat: usize,
     },
     /// Score stage model work: the discriminator on 4 trajectories a window, one thread.
     Score {

@@ -17,9 +17,18 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             repeat,
             out,
             against,
+            variants,
             json,
             args,
-        } => bench_pipeline(&pipeline, repeat, &out, &against, json.as_deref(), &args),
+        } => bench_pipeline(
+            &pipeline,
+            repeat,
+            &out,
+            &against,
+            &variants,
+            json.as_deref(),
+            &args,
+        ),
         BenchCommand::Bus {
             vehicles,
             seconds,
@@ -104,6 +113,13 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             batch,
             repeat,
         } => bench_score(&model, &data, &batch, repeat),
+        BenchCommand::Precision {
+            model,
+            data,
+            samples,
+            batch,
+            repeat,
+        } => bench_precision(&model, &data, samples, batch, repeat),
         BenchCommand::Gmr {
             model,
             data,
@@ -381,6 +397,7 @@ fn bench_pipeline(
     repeat: usize,
     out: &Path,
     against: &[String],
+    variants: &[String],
     json: Option<&Path>,
     args: &PipelineArgs,
 ) -> Result<()> {
@@ -388,15 +405,33 @@ fn bench_pipeline(
     if repeat == 0 {
         bail!("--repeat must be >= 1");
     }
+    let this = std::env::current_exe()?;
     let mut builds = vec![Build {
         name: "this".into(),
-        exe: std::env::current_exe()?,
+        exe: this.clone(),
+        sets: Vec::new(),
     }];
+    let taken = |builds: &[Build], name: &str| {
+        name.is_empty() || name == "this" || builds.iter().any(|b| b.name == name)
+    };
+    for v in variants {
+        let Some((name, set)) = v.split_once('=') else {
+            bail!("--variant {v:?}: expected NAME=ID.KEY=VALUE");
+        };
+        if taken(&builds, name) {
+            bail!("--variant {v:?}: name it something other than `this` and the others");
+        }
+        builds.push(Build {
+            name: name.into(),
+            exe: this.clone(),
+            sets: vec![set.to_string()],
+        });
+    }
     for a in against {
         let Some((name, path)) = a.split_once('=') else {
             bail!("--against {a:?}: expected NAME=PATH");
         };
-        if name.is_empty() || name == "this" || builds.iter().any(|b| b.name == name) {
+        if taken(&builds, name) {
             bail!("--against {a:?}: name it something other than `this` and the others");
         }
         let exe = std::path::PathBuf::from(path);
@@ -406,6 +441,7 @@ fn bench_pipeline(
         builds.push(Build {
             name: name.into(),
             exe,
+            sets: Vec::new(),
         });
     }
     let runs = touchdown::bench::pipeline::bench_pipeline(
@@ -748,6 +784,48 @@ fn bench_score(dir: &Path, data: &Path, batches: &[usize], repeat: usize) -> Res
         })?;
         println!("| {b} | {} | {:.1} | {:.0} |", 4 * b, m * 1e6, 1.0 / m);
     }
+    Ok(())
+}
+
+/// The GAN generator in f32 beside its int8 decoder: each round times both once, in turn, so
+/// the machine's drift falls on both alike; medians over the rounds.
+fn bench_precision(dir: &Path, data: &Path, k: usize, b: usize, repeat: usize) -> Result<()> {
+    use touchdown::predict::gan::{Generator, window_noise};
+    use touchdown::predict::precision::Precision;
+    let trajs = touchdown::formats::window_file::read_windows(data)?;
+    if trajs.is_empty() || repeat == 0 || k == 0 || b == 0 {
+        bail!("need windows, --samples, --batch and --repeat >= 1");
+    }
+    let mut gens = [Precision::F32, Precision::Int8]
+        .iter()
+        .map(|p| Generator::open_in(dir, 1, *p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let n = run_length(b);
+    let obs: Vec<_> = (0..n).map(|i| split(&trajs[i % trajs.len()]).0).collect();
+    let d = gens[0].noise_dim;
+    let z: Vec<f32> = (0..n)
+        .flat_map(|i| window_noise(0, "bench", i as u64, k, d, Default::default()))
+        .collect();
+    let per = k * d;
+    // Seconds a window, one entry a round, per precision.
+    let mut t = [Vec::new(), Vec::new()];
+    for _ in 0..repeat {
+        for (i, g) in gens.iter_mut().enumerate() {
+            let start = std::time::Instant::now();
+            for (c, chunk) in obs.chunks(b).enumerate() {
+                let zc = &z[c * b * per..(c * b + chunk.len()) * per];
+                std::hint::black_box(g.predict(chunk, zc, k)?);
+            }
+            t[i].push(start.elapsed().as_secs_f64() / n as f64);
+        }
+    }
+    let (f, q) = (median(&t[0]), median(&t[1]));
+    println!(
+        "{}: the generator (K = {k}), f32 beside the int8 decoder, one thread, batches of {b} windows, median of {repeat} interleaved rounds of {n} windows.\n",
+        dir.display()
+    );
+    println!("| f32: µs a window | int8: µs a window | int8 ÷ f32 |\n|---|---|---|");
+    println!("| {:.1} | {:.1} | {:.2} |", f * 1e6, q * 1e6, q / f);
     Ok(())
 }
 

@@ -16,6 +16,7 @@ pub fn execute(args: EvalArgs) -> Result<()> {
         cv_history,
         gmr_model,
         gan_model,
+        precision,
         samples,
         spread_samples,
         noise: super::args::NoiseArgs { seed, noise },
@@ -58,7 +59,9 @@ pub fn execute(args: EvalArgs) -> Result<()> {
     let mut gan = match (models.contains(&EvalModel::Gan), gan_model.as_deref()) {
         (false, _) => None,
         (true, None) => bail!("--model gan needs --gan-model DIR"),
-        (true, Some(dir)) => Some(touchdown::predict::gan::Generator::open(dir, 1)?),
+        (true, Some(dir)) => Some(touchdown::predict::gan::Generator::open_in(
+            dir, 1, precision,
+        )?),
     };
     if samples == 0 {
         bail!("--samples must be >= 1");

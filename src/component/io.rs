@@ -229,6 +229,10 @@ impl Io {
                         return Recv::End;
                     }
                 }
+            } else if let Ok(d) = self.rx.try_recv() {
+                // Something is queued: take it without a selector (flume seeds each new
+                // selector from getrandom, a system call per message under load).
+                Some(d)
             } else {
                 enum Ev {
                     Data(Option<Delivery>),

@@ -15,6 +15,7 @@ use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::onnx::{Model, OnnxError, Port};
+use super::precision::Precision;
 use crate::core::msg::{HORIZON, Point};
 use crate::core::trajectory::{Samples, mean_of};
 
@@ -28,6 +29,19 @@ const PRED: Port = Port {
     name: "pred",
     dims: &[None, Some(HORIZON as i64), Some(3)],
 };
+
+/// The model's code version as predictions and scores record it, marked `+int8` when the
+/// quantised decoder made them.
+fn versioned(meta: &BTreeMap<String, String>, precision: Precision) -> String {
+    let v = meta
+        .get("code_version")
+        .cloned()
+        .unwrap_or_else(|| "unknown".into());
+    match precision {
+        Precision::F32 => v,
+        Precision::Int8 => format!("{v}+int8"),
+    }
+}
 
 /// A generator split into encoder and decoder.
 #[derive(Debug)]
@@ -102,8 +116,14 @@ fn interface(path: &Path, what: String) -> OnnxError {
 impl Generator {
     /// Opens `dir/encoder.onnx` and `dir/decoder.onnx` and checks that they fit each other.
     pub fn open(dir: &Path, threads: usize) -> Result<Self, OnnxError> {
+        Self::open_in(dir, threads, Precision::F32)
+    }
+
+    /// [`Generator::open`] of the model's networks in `precision`.
+    pub fn open_in(dir: &Path, threads: usize, precision: Precision) -> Result<Self, OnnxError> {
+        // Only the decoder has an int8 copy (crate::predict::precision).
         let enc_path = dir.join("encoder.onnx");
-        let dec_path = dir.join("decoder.onnx");
+        let dec_path = precision.file(dir, "decoder")?;
         // The encoder's outputs are the state the decoder takes, by the same names, any shape.
         let encoder = Model::load(&enc_path, threads)?;
         let state = encoder.output_names();
@@ -168,10 +188,7 @@ impl Generator {
             noise_dim,
             dt,
             frame: get("frame")?,
-            version: meta
-                .get("code_version")
-                .cloned()
-                .unwrap_or_else(|| "unknown".into()),
+            version: versioned(&meta, precision),
             metadata: meta,
             encoder,
             decoder,
@@ -398,11 +415,7 @@ impl Discriminator {
     /// Opens `dir/discriminator.onnx` (one intra-op thread) and checks its interface.
     pub fn open(dir: &Path) -> Result<Self, OnnxError> {
         let model = Model::open(&dir.join("discriminator.onnx"), &[TRAJ], &[SCORE], 1)?;
-        let version = model
-            .metadata
-            .get("code_version")
-            .cloned()
-            .unwrap_or_else(|| "unknown".into());
+        let version = versioned(&model.metadata, Precision::F32);
         Ok(Self { model, version })
     }
 

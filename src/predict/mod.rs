@@ -6,6 +6,7 @@ pub mod cv;
 pub mod gan;
 pub mod gmr;
 pub mod onnx;
+pub mod precision;
 pub mod process;
 pub mod simulator;
 pub mod spread;

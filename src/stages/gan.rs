@@ -42,6 +42,11 @@ pub struct GanConfig {
     /// ONNX Runtime intra-op threads.
     #[serde(default = "default_threads")]
     pub threads: usize,
+    /// `f32` (the exported networks, the default) or `int8` (the decoder's quantised copy,
+    /// faster, but a window's prediction then depends on its batch:
+    /// [`crate::predict::precision`]).
+    #[serde(default)]
+    pub precision: crate::predict::precision::Precision,
 }
 
 fn default_samples() -> usize {
@@ -98,7 +103,7 @@ impl GanConfig {
     pub fn build(&self, cx: &BuildCx) -> Result<GanStage, BuildError> {
         let model_name = prediction_model(cx)?;
         let dir = cx.resolve(&self.model);
-        let generator = Generator::open(&dir, self.threads)?;
+        let generator = Generator::open_in(&dir, self.threads, self.precision)?;
         check_dt(&dir, generator.dt, window_dt(cx)?)?;
         info!(model = %dir.display(), noise_dim = generator.noise_dim, "gan model loaded");
         Ok(GanStage {
@@ -283,6 +288,72 @@ mod tests {
             let want = g.predict(&[w.points], &z, 6).unwrap().remove(0);
             assert_eq!(p.points, want.mean);
             assert_eq!(p.samples.as_deref(), Some(want.samples.as_slice()));
+        }
+    }
+
+    /// `precision = "int8"` runs the quantised decoder: every window still answered, each within
+    /// millimetres of f32's prediction but not equal to it, and marked as int8's in its version;
+    /// a directory without the int8 copy is refused naming it.
+    #[test]
+    fn int8_answers_near_f32_marks_its_version_and_needs_its_file() {
+        let out = Topic::Prediction {
+            model: "gan".into(),
+        };
+        let ws: Vec<Window> = (0..6).map(|i| window("a", i)).collect();
+        let run = |precision: &str| {
+            let cfg: GanConfig = toml::from_str(&format!(
+                "model = \"models/gan-demo\"\nsamples = 6\nprecision = \"{precision}\""
+            ))
+            .unwrap();
+            let stage = cfg.build(&model_cx(&out, 0.1)).expect("build");
+            let msgs = ws
+                .iter()
+                .map(|w| (w.vehicle.clone(), AnyMessage::Window(w.clone())))
+                .collect();
+            let d = drive(
+                Box::new(stage),
+                "t",
+                &[(Topic::Window, msgs)],
+                Some(&out),
+                2,
+            )
+            .unwrap();
+            d.assert_ran();
+            d.messages::<Prediction>()
+        };
+        let (f32s, int8s) = (run("f32"), run("int8"));
+        assert_eq!(int8s.len(), ws.len());
+        let mut largest: f64 = 0.0;
+        for (f, q) in f32s.iter().zip(&int8s) {
+            assert_eq!((f.window_seq, &f.vehicle), (q.window_seq, &q.vehicle));
+            assert_eq!(q.model_version, format!("{}+int8", f.model_version));
+            for (a, b) in f.points.iter().zip(&q.points) {
+                for k in 0..3 {
+                    largest = largest.max((a[k] - b[k]).abs());
+                }
+            }
+        }
+        assert!(
+            largest > 0.0 && largest < 5e-3,
+            "largest difference {largest} m"
+        );
+
+        let tmp = tempfile::tempdir().unwrap();
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gan-demo");
+        for f in ["encoder.onnx", "decoder.onnx"] {
+            std::fs::copy(src.join(f), tmp.path().join(f)).unwrap();
+        }
+        let cfg: GanConfig = toml::from_str(&format!(
+            "model = {:?}\nprecision = \"int8\"",
+            tmp.path().display().to_string()
+        ))
+        .unwrap();
+        match cfg.build(&model_cx(&out, 0.1)) {
+            Err(BuildError::ModelInterface(e)) => {
+                assert!(e.to_string().contains("decoder.int8.onnx"), "{e}")
+            }
+            Err(e) => panic!("expected ModelInterface, got {e}"),
+            Ok(_) => panic!("a directory without decoder.int8.onnx was accepted at int8"),
         }
     }
 

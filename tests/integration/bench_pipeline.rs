@@ -1,6 +1,7 @@
 //! `touchdown bench pipeline` as a user runs it: each run a `touchdown run` process, this build
-//! beside another (`--against`, here the same binary under another name), sinks writing under
-//! `--out` relative to where it runs; the figures are the run's own.
+//! beside another (`--against`, here the same binary under another name) and a variant of itself
+//! (`--variant`, one setting more), sinks writing under `--out` relative to where it runs; the
+//! figures are the run's own.
 
 use std::io::Write;
 use touchdown::core::msg::Window;
@@ -62,6 +63,8 @@ dir = "../out/never"
             "1",
             "--against",
             &format!("same={}", bin().display()),
+            "--variant",
+            "coarse=window.dt=0.2",
             "--json",
             &json.display().to_string(),
         ],
@@ -69,8 +72,17 @@ dir = "../out/never"
     assert!(said.contains("windows/s ÷ this"), "{said}");
     let runs: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let runs = runs.as_array().unwrap();
-    assert_eq!(runs.len(), 2);
-    for (r, build) in runs.iter().zip(["this", "same"]) {
+    assert_eq!(runs.len(), 3);
+    let windows = |build: &str| {
+        runs.iter()
+            .find(|r| r["build"] == build)
+            .and_then(|r| r["windows"].as_u64())
+            .unwrap()
+    };
+    // The variant's runs had its setting: a coarser window step, fewer windows of the same log.
+    assert!(windows("coarse") < windows("this"), "{runs:?}");
+    assert_eq!(windows("same"), windows("this"));
+    for (r, build) in runs.iter().zip(["this", "coarse", "same"]) {
         assert_eq!(r["build"], build);
         assert_eq!(r["positions"], 82, "{r}");
         // The windows the run counted are the rows its sink kept, under out/ where it ran.
