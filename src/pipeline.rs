@@ -845,7 +845,7 @@ dir = "x"
     /// `[bus] in_process` parses, and refuses what it does not know.
     #[test]
     fn in_process_topics_are_those_with_every_end_in_the_process() {
-        use crate::bus::in_process::InProcess;
+        use crate::bus::in_process_config::InProcess;
         let p = parse(&text("", "", "")).unwrap();
         let ids = |v: &[&str]| {
             v.iter()

@@ -6,28 +6,16 @@
 //!
 //! A link is in-process when every producer and every consumer of its topic runs in this
 //! process ([`crate::pipeline::Pipeline::in_process_topics`]); the rest travel over zenoh as
-//! before. `[bus] in_process = "zenoh"` sends every link through the zenoh session instead.
+//! before. `[bus] in_process = "zenoh"` ([`super::in_process_config`]) sends every link through
+//! the zenoh session instead.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
-
-use serde::{Deserialize, Serialize};
 
 use super::memory::MemoryBus;
 use super::zenoh::ZenohBus;
 use super::{Bus, BusError, Declared, Delivery, Publish, Receipts, Topic};
 use crate::core::msg::{Outgoing, Stats};
-
-/// `[bus] in_process`: how links between components of one process travel.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum InProcess {
-    /// Straight into the consumer's queue, typed (the default).
-    #[default]
-    Direct,
-    /// Through the process's zenoh session, as JSON (as between processes).
-    Zenoh,
-}
 
 pub struct InProcessBus {
     zenoh: ZenohBus,

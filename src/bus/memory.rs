@@ -1,7 +1,7 @@
 //! In-memory backend: every [`MemoryBus`] made from one [`Hub`] is a component's view of the
 //! same process-local bus, with the guarantees of the contract ([`super`]) and no encoding: the
 //! typed values are handed over as they are, straight into each consumer's queue. The links
-//! between components of one `touchdown run` process take it ([`super::in_process`]); tests of
+//! between components of one `touchdown run` process take it (`in_process.rs`); tests of
 //! components and of the contract use it alone.
 
 use std::collections::{BTreeMap, BTreeSet};

@@ -19,7 +19,7 @@
 //!
 //! The encoding belongs to the backend: [`zenoh`] sends the JSON of `schemas/wire/` with the
 //! schema id in the sample's encoding (the documented wire format); [`memory`] hands the typed
-//! values over as they are (one process: [`in_process`] takes it for the links of a
+//! values over as they are (one process: `in_process` takes it for the links of a
 //! `touchdown run`, beside zenoh for applications).
 //!
 //! Bus loss: zenoh reconnects configured `connect` endpoints by itself; a consumer whose
@@ -29,6 +29,7 @@ pub mod conformance;
 pub mod credit;
 pub mod iceoryx2;
 pub mod in_process;
+pub mod in_process_config;
 pub mod memory;
 pub mod routed;
 pub mod shm_config;
@@ -85,7 +86,7 @@ pub struct BusConfig {
     /// (default: typed, straight into the consumer's queue) or `zenoh` (through the session as
     /// JSON, as between processes). Applications see the documented keys either way.
     #[serde(default)]
-    pub in_process: in_process::InProcess,
+    pub in_process: in_process_config::InProcess,
     /// Limits of the iceoryx2 services (`[bus.iceoryx2]`).
     #[serde(default)]
     pub iceoryx2: shm_config::ShmConfig,
@@ -152,7 +153,7 @@ impl Default for BusConfig {
             stats_every: default_stats_every(),
             local: Transport::Zenoh,
             links: BTreeMap::new(),
-            in_process: in_process::InProcess::Direct,
+            in_process: in_process_config::InProcess::Direct,
             iceoryx2: shm_config::ShmConfig::default(),
             certs: None,
             identity: None,

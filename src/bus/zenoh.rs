@@ -92,7 +92,7 @@ impl ZenohBus {
 
     /// The applications' lane of `topic` alone (the documented keys, dropped toward a full
     /// client, put only while an application listens), for a topic whose pipeline lane does
-    /// not travel over zenoh: the in-process path ([`super::in_process`]) carries it.
+    /// not travel over zenoh: the in-process path (`in_process.rs`) carries it.
     pub fn app_feed(&self, topic: &Topic) -> Result<Box<dyn Publish>, BusError> {
         Ok(Box::new(Output {
             session: self.session.clone(),

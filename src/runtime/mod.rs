@@ -22,7 +22,8 @@ use thiserror::Error;
 use tracing::{Instrument, error, info, info_span};
 
 use crate::bus::iceoryx2::Iceoryx2Bus;
-use crate::bus::in_process::{InProcess, InProcessBus};
+use crate::bus::in_process::InProcessBus;
+use crate::bus::in_process_config::InProcess;
 use crate::bus::memory::Hub;
 use crate::bus::routed::RoutedBus;
 use crate::bus::zenoh::ZenohBus;
