@@ -4,6 +4,7 @@
 
 pub mod bus;
 pub mod conflict;
+pub mod hop;
 pub mod mavlink;
 pub mod pipeline;
 pub mod slow_client;

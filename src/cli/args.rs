@@ -433,6 +433,46 @@ pub enum BenchCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// One bus hop between two processes on one host, touchdown's beside the transport's own
+    /// minimal publish/subscribe loop in the same run (iceoryx2, and zenoh peers over TCP on
+    /// loopback): median, p99 and max µs at each load (vehicles × 10 windows/s) and the ratio.
+    Hop {
+        /// Loads, in vehicles (each --hz windows a second, paced evenly).
+        #[arg(long, value_delimiter = ',', default_value = "100,1000")]
+        vehicles: Vec<u32>,
+        /// Seconds of each load.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Windows a second per vehicle.
+        #[arg(long, default_value_t = 10.0)]
+        hz: f64,
+        #[arg(
+            long,
+            value_enum,
+            value_delimiter = ',',
+            default_value = "iceoryx2,zenoh"
+        )]
+        transports: Vec<touchdown::bench::hop::HopTransport>,
+        /// Also write the rows as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// The publishing process of `bench hop` (started by it).
+    #[command(hide = true)]
+    HopPeer {
+        #[arg(long, value_enum)]
+        transport: touchdown::bench::hop::HopTransport,
+        #[arg(long, value_enum)]
+        path: touchdown::bench::hop::HopPath,
+        #[arg(long)]
+        endpoint: String,
+        #[arg(long)]
+        site: String,
+        #[arg(long)]
+        rate: f64,
+        #[arg(long)]
+        count: u64,
+    },
     /// Window-to-prediction latency of a pipeline (its Parquet rows) without an application,
     /// with one whose callback takes --delay-ms a sample, and with one whose callback never
     /// returns, side by side in one run; every case must keep the same rows.

@@ -53,6 +53,39 @@ pub fn execute(what: BenchCommand) -> Result<()> {
             },
             json.as_deref(),
         ),
+        BenchCommand::Hop {
+            vehicles,
+            seconds,
+            hz,
+            transports,
+            json,
+        } => bench_hop(
+            touchdown::bench::hop::HopBench {
+                exe: std::env::current_exe()?,
+                vehicles,
+                seconds,
+                hz,
+                transports,
+            },
+            json.as_deref(),
+        ),
+        BenchCommand::HopPeer {
+            transport,
+            path,
+            endpoint,
+            site,
+            rate,
+            count,
+        } => Ok(touchdown::bench::hop::run_peer(
+            &touchdown::bench::hop::Peer {
+                transport,
+                path,
+                endpoint,
+                site,
+                rate,
+                count,
+            },
+        )?),
         BenchCommand::SlowClient {
             pipeline,
             speed,
@@ -315,6 +348,41 @@ fn bench_slow_client(
     }
     if let Some(path) = json {
         std::fs::write(path, serde_json::to_string_pretty(&results)?)?;
+    }
+    Ok(())
+}
+
+fn bench_hop(b: touchdown::bench::hop::HopBench, json: Option<&Path>) -> Result<()> {
+    use touchdown::bench::hop::{HopPath, run};
+    let rows = run(&b)?;
+    println!(
+        "one hop between two processes on one host: latency = receive time - the send time stamped in the message; {} s a load at {} windows/s a vehicle, raw then touchdown, each a publisher process of its own\n",
+        b.seconds, b.hz
+    );
+    println!(
+        "| transport | vehicles | path | sent | received | median µs | p99 µs | max µs | median ÷ raw | p99 ÷ raw |\n|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for r in &rows {
+        let raw = rows.iter().find(|o| {
+            o.transport == r.transport && o.vehicles == r.vehicles && o.path == HopPath::Raw
+        });
+        let (m, p) = raw.map_or((f64::NAN, f64::NAN), |o| {
+            (r.median_us / o.median_us, r.p99_us / o.p99_us)
+        });
+        println!(
+            "| {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {m:.2} | {p:.2} |",
+            serde_json::to_value(r.transport)?.as_str().unwrap_or("?"),
+            r.vehicles,
+            serde_json::to_value(r.path)?.as_str().unwrap_or("?"),
+            r.sent,
+            r.received,
+            r.median_us,
+            r.p99_us,
+            r.max_us,
+        );
+    }
+    if let Some(path) = json {
+        std::fs::write(path, serde_json::to_string_pretty(&rows)?)?;
     }
     Ok(())
 }

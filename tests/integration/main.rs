@@ -4,6 +4,7 @@
 //! stays its own binary: it needs a process that has never loaded ONNX Runtime.
 
 mod bad_input;
+mod bench_hop;
 mod bench_pipeline;
 mod bus;
 mod common;
